@@ -35,7 +35,8 @@ pub enum Attention {
 }
 
 impl Attention {
-    fn code(self) -> usize {
+    /// Numeric code of the attention kind (as the weight format stores it).
+    pub fn code(self) -> usize {
         match self {
             Attention::Softmax => 0,
             Attention::Uniform => 1,
@@ -234,6 +235,59 @@ impl EncoderLayer {
         let ff = self.linear2.forward(relu(self.linear1.forward(x.clone())));
         self.norm2.forward(x + ff)
     }
+
+    /// The layer's output for row 0 only (queries from row 0, keys/values from every row):
+    /// what the last layer feeds the head. Equal to `forward(..).narrow(1, 0, 1)`; it skips
+    /// the attention output, FFN and norms of the other rows (≈ a quarter of a training step).
+    ///
+    /// # Shapes
+    /// - x: `[B, R, H]` → `[B, 1, H]`
+    pub fn forward_row0(&self, x: Tensor<3>, masks: &Masks, heads: usize) -> Tensor<3> {
+        let [b, r, h] = x.dims();
+        let dh = h / heads;
+        let x0 = x.clone().narrow(1, 0, 1); // [B, 1, H]
+        let mix = match (masks, &self.in_proj, &self.out_proj, &self.message) {
+            (Masks::Mean(nb), _, _, Some(message)) => {
+                let mean = nb.clone().narrow(1, 0, 1).matmul(x); // [B, 1, H]
+                relu(message.forward(x0.clone() + mean))
+            }
+            (masks, Some(in_proj), Some(out_proj), _) => {
+                let qkv = in_proj.forward(x); // [B, R, 3H]
+                let v = qkv
+                    .clone()
+                    .narrow(2, 2 * h, h)
+                    .reshape([b, r, heads, dh])
+                    .swap_dims(1, 2); // [B, heads, R, dh]
+                let weights = match masks {
+                    Masks::Softmax(blocked) => {
+                        let q = qkv
+                            .clone()
+                            .narrow(1, 0, 1)
+                            .narrow(2, 0, h)
+                            .reshape([b, 1, heads, dh])
+                            .swap_dims(1, 2); // [B, heads, 1, dh]
+                        let k = qkv
+                            .narrow(2, h, h)
+                            .reshape([b, r, heads, dh])
+                            .swap_dims(1, 2);
+                        let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt(); // [B, heads, 1, R]
+                        softmax(
+                            scores.mask_fill(blocked.clone().narrow(2, 0, 1), f32::NEG_INFINITY),
+                            3,
+                        )
+                    }
+                    Masks::Uniform(w) => w.clone().narrow(2, 0, 1),
+                    Masks::Mean(_) => unreachable!("mean layers carry a message projection"),
+                };
+                let ctx = weights.matmul(v).swap_dims(1, 2).reshape([b, 1, h]);
+                out_proj.forward(ctx)
+            }
+            _ => unreachable!("Policy::from_tensors builds every layer for its attention kind"),
+        };
+        let x = self.norm1.forward(x0 + mix);
+        let ff = self.linear2.forward(relu(self.linear1.forward(x.clone())));
+        self.norm2.forward(x + ff)
+    }
 }
 
 /// The AGTRL policy network (decentralised actor, parameters shared by all agents).
@@ -263,8 +317,14 @@ impl Policy {
         let mut x = relu(self.embed.forward(obs)); // [B, R, H]
         if self.mlp.is_empty() {
             let masks = Masks::new(allow, self.heads, self.attention);
-            for layer in &self.layers {
-                x = layer.forward(x, &masks, self.heads);
+            // Only row 0 reaches the head: the last layer computes that row alone.
+            let last = self.layers.len().saturating_sub(1);
+            for (l, layer) in self.layers.iter().enumerate() {
+                x = if l == last {
+                    layer.forward_row0(x, &masks, self.heads)
+                } else {
+                    layer.forward(x, &masks, self.heads)
+                };
             }
         } else {
             for layer in &self.mlp {
