@@ -46,7 +46,7 @@ pub fn train(
     time_limit_min: Option<f64>,
 ) -> anyhow::Result<()> {
     if cfg.algo.starts_with("vd") {
-        return crate::vd::cli_train(cfg, out, resume, progress);
+        return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
     }
     check_config(cfg)?;
     let envs = build_envs(cfg, &EvalOverrides::default(), cfg.ppo.n_envs)

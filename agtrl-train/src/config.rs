@@ -170,6 +170,9 @@ pub struct TrainConfig {
     pub ffn: usize,
     /// PPO hyperparameters.
     pub ppo: PpoConfig,
+    /// Value-decomposition hyperparameters (`--algo vd*`; defaults = the paper's Table 3).
+    #[serde(default)]
+    pub vd: crate::vd::VdConfig,
     /// Checkpoint every this many updates.
     pub checkpoint_every: usize,
     /// Greedy evaluation episodes at the end of training.
@@ -192,6 +195,7 @@ impl TrainConfig {
             layers: 2,
             ffn: 64,
             ppo: PpoConfig::default(),
+            vd: crate::vd::VdConfig::default(),
             checkpoint_every: 5,
             final_eval_episodes: 100,
         }

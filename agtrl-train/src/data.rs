@@ -115,6 +115,12 @@ impl EnvBatch {
         self.envs.get(i).map(|b| b.as_ref())
     }
 
+    /// Environment `i`, mutably (to step one copy on its own, e.g. to replay recorded
+    /// actions).
+    pub fn env_mut(&mut self, i: usize) -> Option<&mut (dyn MultiAgentEnv + Send + 'static)> {
+        self.envs.get_mut(i).map(|b| b.as_mut())
+    }
+
     /// Resets environment `i` with `seed`.
     pub fn reset(&mut self, i: usize, seed: u64) {
         if let Some(e) = self.envs.get_mut(i) {

@@ -52,6 +52,12 @@ pub enum TrainError {
     /// A checkpoint is unusable.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// A learner's settings are invalid (the message names the field).
+    #[error("invalid settings: {0}")]
+    Config(String),
+    /// An off-policy learner's replay buffer refused an episode or a sample.
+    #[error("replay buffer: {0}")]
+    Replay(#[from] crate::vd::ReplayError),
 }
 
 /// Statistics of one update (one rollout + its optimisation).

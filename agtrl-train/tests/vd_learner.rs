@@ -164,8 +164,8 @@ fn checkpoint_restores_weights_target_and_counters() {
     let ck2 = r.checkpoint().unwrap();
     assert_eq!(ck2.tensors, ck.tensors);
     assert!(!ck2.optimizer.is_empty());
-    // It keeps training (the buffer refills first: batch 2 = one update's episodes), and
-    // two resumes of one checkpoint continue identically (optimizer state included).
+    // It keeps training exactly as the uninterrupted run does (the checkpoint holds the
+    // replay buffer as seeds + actions), and two resumes of one checkpoint agree.
     let envs = build_envs(&cfg, &EvalOverrides::default(), vd.n_envs).unwrap();
     let mut r2 = Vd::resume(
         vd.clone(),
@@ -179,6 +179,13 @@ fn checkpoint_restores_weights_target_and_counters() {
     assert!(s1.iter().all(|s| s.policy_loss.is_finite()));
     assert_eq!(bits(&s1), bits(&s2));
     assert_eq!(r.policy_tensors(), r2.policy_tensors());
+    let s0 = run(&mut l, 2);
+    assert_eq!(
+        bits(&s1),
+        bits(&s0),
+        "resumed run differs from the uninterrupted one"
+    );
+    assert_eq!(r.policy_tensors(), l.policy_tensors());
     // A checkpoint of another run shape is refused with a message.
     let envs3 = build_envs(&cfg, &EvalOverrides::default(), 3).unwrap();
     let d3 = envs3.dims;
@@ -336,4 +343,109 @@ fn narrow_reshape_gather_pick_the_slots_the_learner_means() {
             }
         }
     }
+}
+
+/// `metrics.csv` without its wall-clock columns.
+fn metrics_without_time(dir: &std::path::Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i] != "wall_s" && !header[i].starts_with("t_"))
+        .collect();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn cli_vd_flags_land_in_config_and_resume_is_exact() {
+    let base = std::env::temp_dir().join(format!("agtrl-vd-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let train = |dir: &std::path::Path, extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_agtrl"))
+            .args([
+                "train", "--env", "spread", "--algo", "vd:qmix", "--steps", "300",
+            ])
+            .args([
+                "--seed",
+                "2",
+                "--eval-episodes",
+                "0",
+                "--quiet",
+                "--n-envs",
+                "2",
+            ])
+            .args(["--episodes-per-update", "2", "--batch-episodes", "2"])
+            .args(["--buffer-episodes", "5", "--target-every-episodes", "4"])
+            .args([
+                "--td-lambda",
+                "0.5",
+                "--lr",
+                "0.0005",
+                "--checkpoint-every",
+                "2",
+            ])
+            .args(extra)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap()
+    };
+    let (a, c) = (base.join("a"), base.join("c"));
+    let o = train(&a, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["vd"]["td_lambda"], 0.5);
+    assert_eq!(cfg["vd"]["lr"], 0.0005);
+    assert_eq!(cfg["vd"]["buffer_episodes"], 5);
+    assert_eq!(cfg["vd"]["mixer"], "qmix");
+    assert_eq!(
+        metrics_without_time(&a).len(),
+        6,
+        "6 updates of 50 env steps"
+    );
+    // Stopped after 3 updates (as a killed run would be, with its checkpoint), resumed:
+    // the same model and metrics as the uninterrupted run, bit for bit.
+    let o = train(&c, &["--max-updates", "3"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!c.join("model.safetensors").exists());
+    let o = train(&c, &["--resume"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read(c.join("model.safetensors")).unwrap(),
+        std::fs::read(a.join("model.safetensors")).unwrap(),
+        "resumed run differs from the uninterrupted one"
+    );
+    assert_eq!(metrics_without_time(&c), metrics_without_time(&a));
+    // Resuming with different VD settings is refused, naming the difference.
+    let o = train(&c, &["--resume", "--eps-end", "0.1"]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("vd differs"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // VD-only flags with PPO are an error, not silently ignored.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_agtrl"))
+        .args([
+            "train",
+            "--env",
+            "spread",
+            "--steps",
+            "10",
+            "--td-lambda",
+            "0.5",
+        ])
+        .arg("--out")
+        .arg(base.join("p"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--algo vd"));
+    let _ = std::fs::remove_dir_all(&base);
 }

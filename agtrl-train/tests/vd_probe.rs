@@ -31,6 +31,9 @@ fn probe_spread() {
         target_every_episodes: var("VD_TARGET_EVERY", 200),
         eps_anneal_steps: var("VD_EPS_ANNEAL", 100_000),
         train_steps_per_update: var("VD_TRAIN_STEPS", 2),
+        td_lambda: var("VD_LAMBDA", 0.0),
+        lr: var("VD_LR", 1e-3),
+        gamma: var("VD_GAMMA", 0.99),
         ..VdConfig::default()
     };
     let secs: f64 = var("VD_PROBE_SECS", 300.0);
@@ -56,11 +59,12 @@ fn probe_spread() {
             let mut ev = build_envs(&cfg, &EvalOverrides::default(), 25).unwrap();
             let r = evaluate(&l.policy(), &mut ev, 50, 1, &dev, "spread").unwrap();
             println!(
-                "wall {:7.1}s steps {:7} eps {:.3} td {:.4} explore-return {:8.3} | greedy(50) return {:8.3} POL {:.3}",
+                "wall {:7.1}s steps {:7} eps {:.3} td {:.4} qtot {:.3} explore-return {:8.3} | greedy(50) return {:8.3} POL {:.3}",
                 t0.elapsed().as_secs_f64(),
                 s.env_steps,
                 s.entropy,
                 s.policy_loss,
+                s.value_loss,
                 s.mean_return,
                 r.mean_return,
                 r.success

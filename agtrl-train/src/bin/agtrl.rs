@@ -128,6 +128,8 @@ struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    vd: agtrl_train::vd::VdArgs,
 }
 
 #[derive(Args)]
@@ -190,6 +192,17 @@ fn main() -> ExitCode {
             }
             if let Some(v) = a.ent_coef {
                 p.ent_coef = v;
+            }
+            if cfg.algo.starts_with("vd") {
+                if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(&cfg.algo) {
+                    cfg.vd.mixer = v.mixer;
+                }
+                a.vd.apply(&mut cfg.vd, a.lr, a.gamma, a.n_envs, a.head_gain);
+            } else if a.vd.any() {
+                eprintln!(
+                    "error: the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need --algo vd, vd:qmix or vd:transformer"
+                );
+                return ExitCode::FAILURE;
             }
             cfg.view.radius = a.radius;
             if let Some(v) = a.fov {

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::VdConfig;
 use super::mixer::{Mixer, MixerConfig, mixer_names};
 use super::replay::{Episode, EpisodeBuffer, EpisodeShape};
-use crate::data::{EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
+use crate::data::{EnvBatch, ObsBatch, obs_tensors, to_vec};
 use crate::model::{
     Attention, Masks, NamedTensor, Policy, PolicyConfig, SplitMix, init_tensors, param_names,
 };
@@ -76,6 +76,66 @@ pub fn agent_forward(
     let h = x.dims()[2];
     let row0: Tensor<2> = x.narrow(1, 0, 1).reshape([b, h]);
     (policy.head.forward(row0.clone()), row0)
+}
+
+/// One episode as a checkpoint stores it: the reset seed and the joint actions taken
+/// (`[steps, N]` row-major); replaying them regenerates the episode exactly.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct EpisodeLog {
+    /// Environment reset seed.
+    pub seed: u64,
+    /// Actions taken, step-major.
+    pub actions: Vec<u32>,
+}
+
+impl EpisodeLog {
+    fn of(ep: &Episode) -> Self {
+        EpisodeLog {
+            seed: ep.seed,
+            actions: ep.actions[..ep.len() * ep.shape.agents].to_vec(),
+        }
+    }
+}
+
+/// The replay buffer and the episodes in progress, as a checkpoint stores them.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct ReplayLog {
+    /// Buffered episodes in slot order.
+    pub episodes: Vec<EpisodeLog>,
+    /// The slot the next push writes.
+    pub next: usize,
+    /// Every copy's episode in progress.
+    pub current: Vec<EpisodeLog>,
+}
+
+/// The JSON part of a VD checkpoint.
+#[derive(Serialize, Deserialize)]
+struct Saved {
+    #[serde(flatten)]
+    state: VdState,
+    #[serde(default)]
+    replay: ReplayLog,
+    #[serde(default)]
+    calib: Vec<CalibSample>,
+}
+
+/// Records the observation of copy `e` in `o` into `ep` (entity rows, allow masks,
+/// available actions and the global state).
+fn record_slot(
+    ep: &mut Episode,
+    o: &ObsBatch,
+    d: &crate::data::Dims,
+    s_dim: usize,
+    e: usize,
+) -> Result<(), super::ReplayError> {
+    let n = d.agents;
+    let st = &o.critic[e * n * d.critic..e * n * d.critic + s_dim];
+    ep.record_obs(
+        &o.rows[e * n * d.rows * d.feat..(e + 1) * n * d.rows * d.feat],
+        &o.allow[e * n * d.rows * d.rows..(e + 1) * n * d.rows * d.rows],
+        &o.avail[e * n * d.actions..(e + 1) * n * d.actions],
+        st,
+    )
 }
 
 /// Serializable trainer state (the JSON part of a checkpoint).
@@ -178,7 +238,7 @@ impl Vd {
         mut envs: EnvBatch,
         seed: u64,
     ) -> Result<Self, TrainError> {
-        let (shape, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
+        let (_, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         let device = train_device();
         let mut rng = SplitMix::new(seed);
         let mut tensors = init_tensors(&param_names(&policy_cfg), &mut rng, cfg.head_gain);
@@ -198,15 +258,34 @@ impl Vd {
             train_rng: SplitMix::new(seed ^ 0x1405_7B7E_F767_814F).next_u64(),
             episodes: vec![1; envs.len()],
         };
+        let optim = make_optim(&cfg);
+        let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
+        for (i, ep) in vd.current.iter_mut().enumerate() {
+            ep.seed = reset_seed(seed, i, 0);
+        }
+        Ok(vd)
+    }
+
+    /// The learner around its networks and state; every environment copy starts an empty
+    /// current episode (the caller resets or replays them).
+    fn assemble(
+        cfg: VdConfig,
+        policy_cfg: PolicyConfig,
+        envs: EnvBatch,
+        seed: u64,
+        (model, target, optim): (VdModel, VdModel, ModuleOptimizer),
+        state: VdState,
+    ) -> Result<Self, TrainError> {
+        let (shape, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         Ok(Vd {
-            optim: make_optim(&cfg),
+            optim,
             buffer: EpisodeBuffer::new(shape, cfg.buffer_episodes),
             current: vec![Episode::new(shape); envs.len()],
             cfg,
             policy_cfg,
             mixer_cfg,
             seed,
-            device,
+            device: train_device(),
             shape,
             model: Some(model),
             target,
@@ -216,21 +295,25 @@ impl Vd {
         })
     }
 
-    /// Restores a learner from a checkpoint: weights, target network, optimiser, counters
-    /// and RNG streams. The replay buffer is *not* checkpointed (5000 padded episodes are
-    /// tens to hundreds of MB): a resumed run refills it before training again, so a resumed
-    /// run is deterministic but not bit-identical to an uninterrupted one.
+    /// Restores a learner from a checkpoint: weights, target network, optimiser, counters,
+    /// RNG streams, the calibration sample, the replay buffer and every copy's episode in
+    /// progress, so a resumed run continues exactly as an uninterrupted one (tested). The
+    /// checkpoint stores each episode as its reset seed and actions (a few hundred bytes)
+    /// and the episodes are regenerated here by replaying them — environments are
+    /// deterministic. A checkpoint without that record (older runs) resumes with an empty
+    /// buffer that refills before training continues.
     pub fn resume(
         cfg: VdConfig,
         policy_cfg: PolicyConfig,
-        mut envs: EnvBatch,
+        envs: EnvBatch,
         seed: u64,
         ckpt: &Checkpoint,
     ) -> Result<Self, TrainError> {
-        let (shape, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
+        let (_, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         let device = train_device();
-        let state: VdState = serde_json::from_str(&ckpt.state)
+        let saved: Saved = serde_json::from_str(&ckpt.state)
             .map_err(|e| TrainError::Checkpoint(format!("trainer state: {e}")))?;
+        let state = saved.state;
         if state.episodes.len() != envs.len() {
             return Err(TrainError::Checkpoint(format!(
                 "checkpoint has {} environment copies, config has {}",
@@ -255,25 +338,91 @@ impl Vd {
         let optim = make_optim(&cfg)
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?;
-        for i in 0..envs.len() {
-            envs.reset(i, reset_seed(seed, i, state.episodes[i].saturating_sub(1)));
+        let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
+        let n = vd.shape.agents;
+        let bad = |what: &str| TrainError::Checkpoint(format!("replay record: {what}"));
+        // The buffer, regenerated in copy 0 (which is then set up again below).
+        let mut eps = Vec::with_capacity(saved.replay.episodes.len());
+        for log in &saved.replay.episodes {
+            let ep = vd.replay_episode(0, log)?;
+            if !ep.is_complete() {
+                return Err(bad(
+                    "a buffered episode does not end where it was recorded to",
+                ));
+            }
+            eps.push(ep);
         }
-        Ok(Vd {
-            optim,
-            buffer: EpisodeBuffer::new(shape, cfg.buffer_episodes),
-            current: vec![Episode::new(shape); envs.len()],
-            cfg,
-            policy_cfg,
-            mixer_cfg,
-            seed,
-            device,
-            shape,
-            model: Some(model),
-            target,
-            envs,
-            state,
-            calib: Vec::new(),
-        })
+        if !eps.is_empty() {
+            let pushed = vd.state.episodes_done;
+            vd.buffer.restore(eps, saved.replay.next, pushed)?;
+        }
+        // Every copy's episode in progress: replay its actions so far.
+        for e in 0..vd.envs.len() {
+            let k = vd.state.episodes[e].saturating_sub(1);
+            let log = match saved.replay.current.get(e) {
+                Some(log) => log.clone(),
+                None => EpisodeLog {
+                    seed: reset_seed(seed, e, k),
+                    actions: Vec::new(),
+                },
+            };
+            if log.actions.len() % n.max(1) != 0 {
+                return Err(bad("an episode's actions do not split into joint actions"));
+            }
+            let ep = vd.replay_episode(e, &log)?;
+            if vd.envs.is_done(e) {
+                return Err(bad("an episode in progress had already ended"));
+            }
+            vd.current[e] = ep;
+        }
+        vd.calib = saved.calib;
+        Ok(vd)
+    }
+
+    /// Resets copy `copy` with `log.seed` and steps it with `log.actions`, recording the
+    /// episode exactly as [`Self::collect`] does (with the observation after the last
+    /// step if the episode ended). Returns the episode.
+    fn replay_episode(&mut self, copy: usize, log: &EpisodeLog) -> Result<Episode, TrainError> {
+        let n = self.shape.agents;
+        self.envs.reset(copy, log.seed);
+        let mut ep = Episode::new(self.shape);
+        ep.seed = log.seed;
+        let mut obs = ObsBatch::default();
+        let mut rewards = vec![0.0f32; n];
+        let mut actions = vec![0usize; n];
+        for joint in log.actions.chunks(n.max(1)) {
+            self.envs.observe(&mut obs)?;
+            record_slot(&mut ep, &obs, &self.envs.dims, self.shape.state, copy)?;
+            for (a, &x) in actions.iter_mut().zip(joint) {
+                *a = x as usize;
+            }
+            let (team, terminated, _) = self.step_copy(copy, &actions, &mut rewards)?;
+            ep.record_step(&actions, team, terminated)?;
+        }
+        if self.envs.is_done(copy) {
+            self.envs.observe(&mut obs)?;
+            record_slot(&mut ep, &obs, &self.envs.dims, self.shape.state, copy)?;
+        }
+        Ok(ep)
+    }
+
+    /// Steps copy `copy` alone: returns (team reward = mean of the agents' rewards,
+    /// terminated — the task ended, no bootstrap — and the episode's metrics if it ended).
+    fn step_copy(
+        &mut self,
+        copy: usize,
+        actions: &[usize],
+        rewards: &mut [f32],
+    ) -> Result<(f32, bool, Option<agtrl_env::EpisodeMetrics>), TrainError> {
+        let n = self.shape.agents;
+        let env = self
+            .envs
+            .env_mut(copy)
+            .ok_or_else(|| TrainError::Config(format!("no environment copy {copy}")))?;
+        let status = env.step_into(actions, rewards)?;
+        let team = rewards.iter().sum::<f32>() / n.max(1) as f32;
+        let metrics = status.done().then(|| env.episode_metrics());
+        Ok((team, status.terminated, metrics))
     }
 
     fn shapes(
@@ -281,15 +430,15 @@ impl Vd {
         policy_cfg: &PolicyConfig,
         envs: &EnvBatch,
     ) -> Result<(EpisodeShape, MixerConfig), TrainError> {
-        cfg.validate().map_err(crate::model::BuildError::Config)?;
+        cfg.validate().map_err(TrainError::Config)?;
         let d = envs.dims;
         let state_dim = d.critic - d.agents - 1;
         let limit = envs.env(0).map(|e| e.spec().episode_limit).unwrap_or(0);
         if limit == 0 {
-            return Err(TrainError::Build(crate::model::BuildError::Config(
+            return Err(TrainError::Config(
                 "the environment has no episode limit; value decomposition stores whole episodes"
                     .into(),
-            )));
+            ));
         }
         let shape = EpisodeShape {
             agents: d.agents,
@@ -301,19 +450,15 @@ impl Vd {
         };
         let bytes = shape.bytes() as f64 * cfg.buffer_episodes as f64;
         if bytes > cfg.max_buffer_bytes as f64 {
-            return Err(TrainError::Build(crate::model::BuildError::Config(
-                format!(
-                    "a replay buffer of {} episodes of this environment needs {:.1} GiB (> the {:.1} GiB limit); lower buffer_episodes",
-                    cfg.buffer_episodes,
-                    bytes / (1u64 << 30) as f64,
-                    cfg.max_buffer_bytes as f64 / (1u64 << 30) as f64
-                ),
+            return Err(TrainError::Config(format!(
+                "a replay buffer of {} episodes of this environment needs {:.1} GiB (> the {:.1} GiB limit); lower buffer_episodes",
+                cfg.buffer_episodes,
+                bytes / (1u64 << 30) as f64,
+                cfg.max_buffer_bytes as f64 / (1u64 << 30) as f64
             )));
         }
         let mixer_cfg = mixer_config(cfg, policy_cfg, d.agents, state_dim);
-        mixer_cfg
-            .validate()
-            .map_err(crate::model::BuildError::Config)?;
+        mixer_cfg.validate().map_err(TrainError::Config)?;
         Ok((shape, mixer_cfg))
     }
 
@@ -336,6 +481,47 @@ impl Vd {
     /// The mixer's sizes.
     pub fn mixer_config(&self) -> &MixerConfig {
         &self.mixer_cfg
+    }
+
+    /// The shapes of this learner's episodes.
+    pub fn episode_shape(&self) -> EpisodeShape {
+        self.shape
+    }
+
+    /// `Q_tot` of the online networks (no dropout) for the joint actions recorded in `ep`,
+    /// one value per real step: what the learner believes those actions are worth.
+    pub fn q_tot(&self, ep: &Episode) -> Result<Vec<f32>, TrainError> {
+        if ep.shape != self.shape {
+            return Err(super::ReplayError::Shape.into());
+        }
+        let sh = self.shape;
+        let (n, a, s, l) = (sh.agents, sh.actions, sh.state, sh.limit);
+        let tt = l + 1;
+        let model = self.model().valid();
+        let inner = self.device.clone().inner();
+        let dims = crate::data::Dims {
+            rows: sh.rows,
+            feat: sh.feat,
+            actions: a,
+            critic: 0,
+            agents: n,
+        };
+        let (o, al) = obs_tensors(ep.rows.clone(), ep.allow.clone(), tt * n, &dims, &inner);
+        let (q, h) = agent_forward(&model.agent, &self.policy_cfg, o, al, &[]);
+        let q = to_vec(q);
+        let chosen: Vec<f32> = (0..l * n)
+            .map(|k| q[k * a + ep.actions[k] as usize])
+            .collect();
+        let hd = self.policy_cfg.hidden;
+        let h_now: Tensor<3> = h.reshape([tt, n, hd]).narrow(0, 0, l);
+        let st =
+            Tensor::<2>::from_data(TensorData::new(ep.state[..l * s].to_vec(), [l, s]), &inner);
+        let q_tot = to_vec(model.mixer.forward(
+            Tensor::<2>::from_data(TensorData::new(chosen, [l, n]), &inner),
+            st,
+            h_now,
+        ));
+        Ok(q_tot[..ep.len()].to_vec())
     }
 
     /// Episodes in the replay buffer.
@@ -362,30 +548,20 @@ impl Vd {
         let b = self.envs.batch();
         let n_envs = self.envs.len();
         let s_dim = self.shape.state;
-        let limit = self.shape.limit;
         let agent = self.model().valid().agent;
         let inner = self.device.clone().inner();
         let mut rng = SplitMix::new(self.state.act_rng);
         let mut obs = ObsBatch::default();
         let mut fin = ObsBatch::default();
-        let mut report = StepReport::default();
+        let mut rewards = vec![0.0f32; n];
         let mut done_eps = Vec::new();
         let (mut ret_sum, mut succ_sum, mut n_succ) = (0.0, 0.0, 0usize);
         let want = self.cfg.episodes_per_update.max(1);
-        let record = |cur: &mut Episode, o: &ObsBatch, e: usize| {
-            let st = &o.critic[e * n * d.critic..e * n * d.critic + s_dim];
-            cur.record_obs(
-                &o.rows[e * n * d.rows * d.feat..(e + 1) * n * d.rows * d.feat],
-                &o.allow[e * n * d.rows * d.rows..(e + 1) * n * d.rows * d.rows],
-                &o.avail[e * n * d.actions..(e + 1) * n * d.actions],
-                st,
-            )
-        };
         while done_eps.len() < want {
             let t0 = Instant::now();
             self.envs.observe(&mut obs)?;
             for e in 0..n_envs {
-                record(&mut self.current[e], &obs, e).map_err(replay_err)?;
+                record_slot(&mut self.current[e], &obs, &d, s_dim, e)?;
             }
             stats.t_env += t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
@@ -405,38 +581,34 @@ impl Vd {
                 });
             }
             let t2 = Instant::now();
-            self.envs.step(&actions, &mut report)?;
-            self.state.env_steps += n_envs as u64;
             let mut any_done = false;
             for e in 0..n_envs {
-                let r = &report.rewards[e * n..(e + 1) * n];
-                let team = r.iter().sum::<f32>() / n as f32;
-                let done = self.envs.is_done(e);
-                let t_env = self.envs.env(e).map(|x| x.t()).unwrap_or(0);
-                let terminated = done && t_env < limit;
-                self.current[e]
-                    .record_step(&actions[e * n..(e + 1) * n], team, terminated)
-                    .map_err(replay_err)?;
-                any_done |= done;
-            }
-            for m in &report.finished {
-                ret_sum += m.mean_agent_return();
-                if let Some(s) = m.success() {
-                    succ_sum += s;
-                    n_succ += 1;
+                let joint = &actions[e * n..(e + 1) * n];
+                let (team, terminated, metrics) = self.step_copy(e, joint, &mut rewards)?;
+                self.current[e].record_step(joint, team, terminated)?;
+                if let Some(m) = metrics {
+                    any_done = true;
+                    ret_sum += m.mean_agent_return();
+                    if let Some(s) = m.success() {
+                        succ_sum += s;
+                        n_succ += 1;
+                    }
                 }
             }
+            self.state.env_steps += n_envs as u64;
             if any_done {
                 self.envs.observe(&mut fin)?;
                 for e in 0..n_envs {
                     if !self.envs.is_done(e) {
                         continue;
                     }
-                    record(&mut self.current[e], &fin, e).map_err(replay_err)?;
-                    let ep = std::mem::replace(&mut self.current[e], Episode::new(self.shape));
-                    done_eps.push(ep);
+                    record_slot(&mut self.current[e], &fin, &d, s_dim, e)?;
                     let k = self.state.episodes[e];
-                    self.envs.reset(e, reset_seed(self.seed, e, k));
+                    let seed = reset_seed(self.seed, e, k);
+                    let mut next = Episode::new(self.shape);
+                    next.seed = seed;
+                    done_eps.push(std::mem::replace(&mut self.current[e], next));
+                    self.envs.reset(e, seed);
                     self.state.episodes[e] = k + 1;
                 }
             }
@@ -467,7 +639,7 @@ impl Vd {
         let (n, r, dd, a, s, l) = (sh.agents, sh.rows, sh.feat, sh.actions, sh.state, sh.limit);
         let tt = l + 1;
         let bsz = self.cfg.batch_episodes;
-        let eps = self.buffer.sample(bsz, rng).map_err(replay_err)?;
+        let eps = self.buffer.sample(bsz, rng)?;
         let mb = bsz * tt * n;
         let mut rows = Vec::with_capacity(mb * r * dd);
         let mut allow = Vec::with_capacity(mb * r * r);
@@ -540,15 +712,20 @@ impl Vd {
             Tensor::<2>::from_data(TensorData::new(st_next, [bsz * l, s]), &inner),
             ht_next,
         ));
-        let gamma = self.cfg.gamma as f32;
+        let (gamma, lambda) = (self.cfg.gamma as f32, self.cfg.td_lambda as f32);
         let mut y = Vec::with_capacity(bsz * l);
         let mut mask = Vec::with_capacity(bsz * l);
         for (bi, e) in eps.iter().enumerate() {
-            for t in 0..l {
-                let boot = if e.terminated[t] { 0.0 } else { 1.0 };
-                y.push(e.reward[t] + gamma * boot * qtot_next[bi * l + t]);
-                mask.push(if e.filled[t] { 1.0f32 } else { 0.0 });
-            }
+            let v_next = &qtot_next[bi * l..(bi + 1) * l];
+            y.extend(lambda_returns(
+                &e.reward,
+                &e.terminated,
+                &e.filled,
+                v_next,
+                gamma,
+                lambda,
+            ));
+            mask.extend(e.filled.iter().map(|&f| if f { 1.0f32 } else { 0.0 }));
         }
         let n_filled: f32 = mask.iter().sum::<f32>().max(1.0);
         // Online chosen Q and Q_tot.
@@ -589,10 +766,43 @@ impl Vd {
     }
 }
 
-fn replay_err(e: super::replay::ReplayError) -> TrainError {
-    TrainError::Build(crate::model::BuildError::Config(format!(
-        "replay buffer: {e}"
-    )))
+/// TD(λ) targets of one episode (Watkins-free, as pymarl2's `build_td_lambda_targets`):
+/// `G_t = r_t + γ (1 − terminated_t) [(1 − λ) V_{t+1} + λ G_{t+1}]`, where `V_{t+1}` =
+/// `v_next[t]` is the target network's `Q̄_tot(s_{t+1}, ā_{t+1})`; at the last real step
+/// `G_t = r_t + γ (1 − terminated_t) V_{t+1}` (a truncated episode bootstraps from the
+/// observation after its last step, a terminated one doesn't). `λ = 0` is one-step TD(0).
+/// Padding steps (`filled[t] == false`) get 0 (the loss masks them out). All slices have
+/// the episode limit's length.
+pub fn lambda_returns(
+    reward: &[f32],
+    terminated: &[bool],
+    filled: &[bool],
+    v_next: &[f32],
+    gamma: f32,
+    lambda: f32,
+) -> Vec<f32> {
+    let l = reward.len();
+    let mut out = vec![0.0f32; l];
+    let mut later: Option<f32> = None; // G_{t+1} if step t+1 is real
+    for t in (0..l).rev() {
+        if !filled.get(t).copied().unwrap_or(false) {
+            later = None;
+            continue;
+        }
+        let v = v_next.get(t).copied().unwrap_or(0.0);
+        let boot = if terminated.get(t).copied().unwrap_or(false) {
+            0.0
+        } else {
+            match later {
+                Some(g) => (1.0 - lambda) * v + lambda * g,
+                None => v,
+            }
+        };
+        let g = reward[t] + gamma * boot;
+        out[t] = g;
+        later = Some(g);
+    }
+    out
 }
 
 /// argmax over the available actions (ties → the lowest index; none available → 0).
@@ -637,7 +847,7 @@ impl Learner for Vd {
         let mut stats = UpdateStats::default();
         let eps = self.collect(&mut stats)?;
         for e in eps {
-            self.buffer.push(e).map_err(replay_err)?;
+            self.buffer.push(e)?;
             self.state.episodes_done += 1;
         }
         let copies = self.state.episodes_done / self.cfg.target_every_episodes.max(1);
@@ -695,8 +905,17 @@ impl Learner for Vd {
             .into_bytes()
             .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?
             .to_vec();
-        let state = serde_json::to_string(&self.state)
-            .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        let saved = Saved {
+            state: self.state.clone(),
+            replay: ReplayLog {
+                episodes: self.buffer.episodes().iter().map(EpisodeLog::of).collect(),
+                next: self.buffer.next_slot(),
+                current: self.current.iter().map(EpisodeLog::of).collect(),
+            },
+            calib: self.calib.clone(),
+        };
+        let state =
+            serde_json::to_string(&saved).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
         Ok(Checkpoint {
             tensors,
             optimizer,

@@ -106,6 +106,10 @@ pub struct Episode {
     pub terminated: Vec<bool>,
     /// Real (not padding) transitions `[L]`.
     pub filled: Vec<bool>,
+    /// The environment reset seed the episode started from: with [`Self::actions`] it
+    /// determines the whole episode (environments are deterministic), which is how a
+    /// checkpoint stores the replay buffer.
+    pub seed: u64,
     steps: usize,
     obs: usize,
 }
@@ -137,6 +141,7 @@ impl Episode {
             reward: vec![0.0; l],
             terminated: vec![false; l],
             filled: vec![false; l],
+            seed: 0,
             steps: 0,
             obs: 0,
         }
@@ -283,6 +288,48 @@ impl EpisodeBuffer {
         }
         self.next = (self.next + 1) % self.capacity;
         self.pushed += 1;
+        Ok(())
+    }
+
+    /// The stored episodes in slot order (slot [`Self::next_slot`] is overwritten next once
+    /// the buffer is full).
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// The slot the next push writes.
+    pub fn next_slot(&self) -> usize {
+        self.next
+    }
+
+    /// Restores a buffer's contents: `episodes` in slot order, the next slot and the count
+    /// of episodes ever pushed (what [`Self::episodes`], [`Self::next_slot`] and
+    /// [`Self::pushed`] returned when it was saved).
+    pub fn restore(
+        &mut self,
+        episodes: Vec<Episode>,
+        next: usize,
+        pushed: u64,
+    ) -> Result<(), ReplayError> {
+        if episodes.len() > self.capacity || next >= self.capacity {
+            return Err(ReplayError::Order(
+                "restored buffer does not fit its capacity",
+            ));
+        }
+        for ep in &episodes {
+            if ep.shape != self.shape {
+                return Err(ReplayError::Shape);
+            }
+            if !ep.is_complete() || ep.is_empty() {
+                return Err(ReplayError::Incomplete {
+                    steps: ep.steps,
+                    obs: ep.obs,
+                });
+            }
+        }
+        self.episodes = episodes;
+        self.next = next;
+        self.pushed = pushed;
         Ok(())
     }
 
