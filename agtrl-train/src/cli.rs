@@ -33,6 +33,28 @@ fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
     if !(p.ent_coef.is_finite() && p.ent_coef >= 0.0) {
         bail!("--ent-coef must be finite and >= 0, got {}", p.ent_coef);
     }
+    if let Some(e) = p.ent_coef_end
+        && !(e.is_finite() && e >= 0.0)
+    {
+        bail!("--ent-coef-end must be finite and >= 0, got {e}");
+    }
+    for (name, v) in [("--gamma", p.gamma), ("--gae-lambda", p.lambda)] {
+        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+            bail!("{name} must be in [0, 1], got {v}");
+        }
+    }
+    if !(p.clip.is_finite() && p.clip > 0.0) {
+        bail!("--clip must be a positive finite number, got {}", p.clip);
+    }
+    if !(p.vf_coef.is_finite() && p.vf_coef >= 0.0) {
+        bail!("--vf-coef must be finite and >= 0, got {}", p.vf_coef);
+    }
+    if !(p.head_gain.is_finite() && p.head_gain > 0.0) {
+        bail!(
+            "--head-gain must be a positive finite number, got {}",
+            p.head_gain
+        );
+    }
     Ok(())
 }
 

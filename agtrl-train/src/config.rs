@@ -78,6 +78,23 @@ impl Default for ViewConfig {
     }
 }
 
+impl ViewConfig {
+    /// The training view an environment defaults to. The paper's radius everywhere
+    /// (Spread 1.0, Predator-Prey 2.0, SMAC 15); the field of view is the paper's 120° except
+    /// for Spread, which trains with 360°: MPE particles have no orientation (the heading is
+    /// our reading of the velocity direction, 0 = +x while standing, so at reset every agent
+    /// "looks" along +x), mpe2's own Spread observation shows every teammate, and with 120°
+    /// the policy learned measurably slower (README, "Learning results"). The robustness
+    /// evaluations still cover 120° (`agtrl eval --fov 120`).
+    pub fn for_env(env: &str) -> Self {
+        let fov_deg = if env == "spread" { 360.0 } else { 120.0 };
+        ViewConfig {
+            fov_deg,
+            ..ViewConfig::default()
+        }
+    }
+}
+
 /// PPO/GAE hyperparameters (defaults tuned on Spread N = 3 on a 2-core machine; see the
 /// crate docs for the measurements).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -96,8 +113,11 @@ pub struct PpoConfig {
     pub epochs: usize,
     /// Minibatches per epoch.
     pub minibatches: usize,
-    /// Entropy bonus coefficient.
+    /// Entropy bonus coefficient (at the start of the run).
     pub ent_coef: f64,
+    /// If set, the entropy coefficient decays linearly from `ent_coef` to this over the run.
+    #[serde(default)]
+    pub ent_coef_end: Option<f64>,
     /// Value loss coefficient.
     pub vf_coef: f64,
     /// Per-parameter gradient norm clip (0 = off).
@@ -127,9 +147,10 @@ impl Default for PpoConfig {
             gamma: 0.99,
             lambda: 0.95,
             clip: 0.2,
-            epochs: 4,
+            epochs: 2,
             minibatches: 2,
             ent_coef: 0.01,
+            ent_coef_end: None,
             vf_coef: 0.5,
             max_grad_norm: 10.0,
             n_envs: 16,
@@ -180,6 +201,18 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
+    /// The training length `agtrl train` uses when `--steps` is not given: Spread
+    /// 1 500 000 environment steps (about 10 minutes of one core of this machine with the
+    /// default PPO settings, so a run ends by its step count inside the 20-minute bar even
+    /// when three runs share the two cores), 1 000 000 for the others.
+    pub fn default_steps(env: &str) -> u64 {
+        if env == "spread" {
+            1_500_000
+        } else {
+            1_000_000
+        }
+    }
+
     /// Defaults for an environment.
     pub fn new(env: &str, steps: u64, seed: u64) -> Self {
         TrainConfig {
@@ -187,7 +220,7 @@ impl TrainConfig {
             agents: None,
             algo: "ppo".into(),
             ablations: Vec::new(),
-            view: ViewConfig::default(),
+            view: ViewConfig::for_env(env),
             steps,
             seed,
             hidden: 32,

@@ -216,12 +216,12 @@ pub fn parse_checkpoint(bytes: &[u8]) -> Result<Checkpoint, String> {
 }
 
 /// The CSV header of `metrics.csv`.
-pub const CSV_HEADER: &str = "update,env_steps,agent_steps,wall_s,episodes,mean_return,success,policy_loss,value_loss,entropy,approx_kl,clip_frac,lr,t_env,t_rollout_fwd,t_train_fwd,t_backward";
+pub const CSV_HEADER: &str = "update,env_steps,agent_steps,wall_s,episodes,mean_return,success,policy_loss,value_loss,entropy,approx_kl,clip_frac,lr,t_env,t_rollout_fwd,t_train_fwd,t_backward,explained_var,ent_coef";
 
 /// One CSV row.
 pub fn csv_row(s: &UpdateStats, wall: f64) -> String {
     format!(
-        "{},{},{},{:.3},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3e},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{:.3},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3e},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3e}",
         s.update,
         s.env_steps,
         s.agent_steps,
@@ -238,7 +238,9 @@ pub fn csv_row(s: &UpdateStats, wall: f64) -> String {
         s.t_env,
         s.t_rollout_fwd,
         s.t_train_fwd,
-        s.t_backward
+        s.t_backward,
+        s.explained_var,
+        s.ent_coef
     )
 }
 

@@ -95,6 +95,12 @@ pub struct UpdateStats {
     pub t_backward: f64,
     /// Learning rate used.
     pub lr: f64,
+    /// Explained variance of the critic on this rollout, `1 − Var(G − V) / Var(G)` with
+    /// `G` the GAE returns and `V` the rollout values (1 = perfect, ≤ 0 = no better than a
+    /// constant).
+    pub explained_var: f64,
+    /// Entropy coefficient used.
+    pub ent_coef: f64,
 }
 
 /// A learning algorithm as the run folder and CLI see it. PPO implements it; the value
@@ -330,6 +336,18 @@ impl Ppo {
         }
     }
 
+    /// The entropy coefficient of the coming update: `ent_coef`, decayed linearly to
+    /// `ent_coef_end` over the run when that is set.
+    fn ent_coef(&self) -> f64 {
+        match self.cfg.ent_coef_end {
+            Some(end) if self.total_steps > 0 => {
+                let frac = (self.state.env_steps as f64 / self.total_steps as f64).min(1.0);
+                self.cfg.ent_coef + (end - self.cfg.ent_coef) * frac
+            }
+            _ => self.cfg.ent_coef,
+        }
+    }
+
     fn collect(&mut self, stats: &mut UpdateStats) -> Result<Rollout, TrainError> {
         let d = self.envs.dims;
         let b = self.envs.batch();
@@ -503,6 +521,28 @@ fn build_model(
     Ok(ActorCritic { policy, critic })
 }
 
+/// `1 − Var(returns − values) / Var(returns)` over a rollout (`values` time-major
+/// `[T][B]`, `returns` `[T·B]`); NaN when the returns have no variance.
+pub fn explained_variance(returns: &[f32], values: &[Vec<f32>]) -> f64 {
+    let v: Vec<f64> = values.iter().flatten().map(|&x| x as f64).collect();
+    let n = returns.len().min(v.len());
+    if n == 0 {
+        return f64::NAN;
+    }
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let xs: Vec<f64> = xs.collect();
+        let m = xs.iter().sum::<f64>() / xs.len() as f64;
+        xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64
+    };
+    let var_g = var(&mut returns[..n].iter().map(|&g| g as f64));
+    let var_r = var(&mut returns[..n].iter().zip(&v).map(|(&g, &x)| g as f64 - x));
+    if var_g > 0.0 {
+        1.0 - var_r / var_g
+    } else {
+        f64::NAN
+    }
+}
+
 /// GAE(γ, λ) over a rollout: returns (advantages, returns), both `[T·B]` time-major.
 pub fn gae(
     rewards: &[Vec<f32>],
@@ -549,6 +589,7 @@ impl Learner for Ppo {
             self.cfg.gamma,
             self.cfg.lambda,
         );
+        stats.explained_var = explained_variance(&ret, &ro.values);
         // Advantage normalisation over the whole rollout.
         let n = adv.len() as f64;
         let mean = adv.iter().map(|&x| x as f64).sum::<f64>() / n;
@@ -570,6 +611,7 @@ impl Learner for Ppo {
         let mut order: Vec<usize> = (0..total).collect();
         let mut rng = SplitMix::new(self.state.rng);
         let lr = self.lr();
+        let ent_coef = self.ent_coef();
         let (mut pl, mut vl, mut ent, mut kl, mut cf, mut nmb) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         let update_idx = self.state.updates + 1;
         for _ in 0..self.cfg.epochs {
@@ -631,7 +673,7 @@ impl Learner for Ppo {
                 let v = model.critic.forward(crit);
                 let value_loss = (v - t_t).powi_scalar(2).mean();
                 let loss = policy_loss.clone() + value_loss.clone() * self.cfg.vf_coef
-                    - entropy.clone() * self.cfg.ent_coef;
+                    - entropy.clone() * ent_coef;
                 let t1 = Instant::now();
                 stats.t_train_fwd += (t1 - t0).as_secs_f64();
                 let grads = loss.backward();
@@ -684,6 +726,7 @@ impl Learner for Ppo {
         stats.approx_kl = kl / nmb;
         stats.clip_frac = cf / nmb;
         stats.lr = lr;
+        stats.ent_coef = ent_coef;
         Ok(stats)
     }
 

@@ -74,9 +74,9 @@ struct TrainArgs {
     /// Agents (Spread N, tag predators).
     #[arg(long)]
     agents: Option<usize>,
-    /// Total environment steps.
+    /// Total environment steps (default: the environment's, e.g. Spread 1 500 000).
     #[arg(long)]
-    steps: u64,
+    steps: Option<u64>,
     /// Seed.
     #[arg(long, default_value_t = 42)]
     seed: u64,
@@ -104,6 +104,30 @@ struct TrainArgs {
     /// Entropy coefficient.
     #[arg(long)]
     ent_coef: Option<f64>,
+    /// Entropy coefficient at the end of the run (linear decay from --ent-coef).
+    #[arg(long)]
+    ent_coef_end: Option<f64>,
+    /// Discount γ.
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// GAE λ.
+    #[arg(long)]
+    gae_lambda: Option<f64>,
+    /// PPO clip range ε.
+    #[arg(long)]
+    clip: Option<f64>,
+    /// Value loss coefficient.
+    #[arg(long)]
+    vf_coef: Option<f64>,
+    /// Scale of the initial policy head.
+    #[arg(long)]
+    head_gain: Option<f32>,
+    /// Value normalisation (running statistics) on or off.
+    #[arg(long)]
+    value_norm: Option<bool>,
+    /// Linear learning-rate decay over the run on or off.
+    #[arg(long)]
+    lr_decay: Option<bool>,
     /// Communication radius (default: the paper's for the env).
     #[arg(long)]
     radius: Option<f32>,
@@ -168,7 +192,18 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Train(a) => {
-            let mut cfg = agtrl_train::config::TrainConfig::new(&a.env, a.steps, a.seed);
+            let mut cfg = agtrl_train::config::TrainConfig::new(
+                &a.env,
+                a.steps.unwrap_or_else(|| {
+                    // `--resume` without `--steps` keeps the run's own target.
+                    a.resume
+                        .then(|| agtrl_train::run::load_config(&a.out).ok())
+                        .flatten()
+                        .map(|c| c.steps)
+                        .unwrap_or_else(|| agtrl_train::config::TrainConfig::default_steps(&a.env))
+                }),
+                a.seed,
+            );
             cfg.algo = a.algo;
             cfg.agents = a.agents;
             cfg.ablations = a.ablation;
@@ -192,6 +227,30 @@ fn main() -> ExitCode {
             }
             if let Some(v) = a.ent_coef {
                 p.ent_coef = v;
+            }
+            if a.ent_coef_end.is_some() {
+                p.ent_coef_end = a.ent_coef_end;
+            }
+            if let Some(v) = a.gamma {
+                p.gamma = v;
+            }
+            if let Some(v) = a.gae_lambda {
+                p.lambda = v;
+            }
+            if let Some(v) = a.clip {
+                p.clip = v;
+            }
+            if let Some(v) = a.vf_coef {
+                p.vf_coef = v;
+            }
+            if let Some(v) = a.head_gain {
+                p.head_gain = v;
+            }
+            if let Some(v) = a.value_norm {
+                p.value_norm = v;
+            }
+            if let Some(v) = a.lr_decay {
+                p.lr_decay = v;
             }
             if cfg.algo.starts_with("vd") {
                 if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(&cfg.algo) {
