@@ -202,12 +202,12 @@ pub struct TrainConfig {
 
 impl TrainConfig {
     /// The training length `agtrl train` uses when `--steps` is not given: Spread
-    /// 1 500 000 environment steps (about 10 minutes of one core of this machine with the
-    /// default PPO settings, so a run ends by its step count inside the 20-minute bar even
-    /// when three runs share the two cores), 1 000 000 for the others.
+    /// 2 500 000 environment steps (about 17 minutes of one core of this machine with the
+    /// default PPO settings, so a run ends by its step count inside the 20-minute bar when
+    /// it has a core), 1 000 000 for the others.
     pub fn default_steps(env: &str) -> u64 {
         if env == "spread" {
-            1_500_000
+            2_500_000
         } else {
             1_000_000
         }

@@ -74,7 +74,7 @@ struct TrainArgs {
     /// Agents (Spread N, tag predators).
     #[arg(long)]
     agents: Option<usize>,
-    /// Total environment steps (default: the environment's, e.g. Spread 1 500 000).
+    /// Total environment steps (default: the environment's, e.g. Spread 2 500 000).
     #[arg(long)]
     steps: Option<u64>,
     /// Seed.
