@@ -58,15 +58,27 @@ pub fn agent_forward(
     drop: &[Tensor<3>],
 ) -> (Tensor<2>, Tensor<2>) {
     let [b, _, _] = obs.dims();
+    // A mask multiplies all of `x`'s rows (after the last layer only row 0 is left).
     let apply = |x: Tensor<3>, i: usize| match drop.get(i) {
-        Some(m) => x * m.clone(),
+        Some(m) => {
+            let rows = x.dims()[1];
+            x * m.clone().narrow(1, 0, rows)
+        }
         None => x,
     };
     let mut x = apply(relu(policy.embed.forward(obs)), 0); // [B, R, H]
     if policy.mlp.is_empty() {
         let masks = Masks::new(allow, cfg.heads, attention_code(cfg.attention));
+        // Only row 0 reaches the head (and the mixer): the last layer computes it alone,
+        // as `Policy::forward` does.
+        let last = policy.layers.len().saturating_sub(1);
         for (l, layer) in policy.layers.iter().enumerate() {
-            x = apply(layer.forward(x, &masks, cfg.heads), l + 1);
+            x = if l == last {
+                layer.forward_row0(x, &masks, cfg.heads)
+            } else {
+                layer.forward(x, &masks, cfg.heads)
+            };
+            x = apply(x, l + 1);
         }
     } else {
         for (l, layer) in policy.mlp.iter().enumerate() {
