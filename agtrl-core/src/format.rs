@@ -25,7 +25,7 @@ use crate::error::{LoadError, WriteError};
 pub const MAGIC: [u8; 8] = *b"AGTRLNET";
 /// The format version this build writes and reads. Bumping it is a deliberate act: the
 /// `format_bytes` test pins the exact bytes of a tiny file.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Bytes of the fixed preamble before the postcard header.
 pub const PREAMBLE_LEN: usize = 24;
 /// Alignment of the payload start and of every tensor's data, in bytes.
@@ -39,9 +39,9 @@ pub const MAX_RANK: usize = 4;
 pub enum Precision {
     /// All tensors f32 (postcard tag 0).
     F32,
-    /// Int8 weights with per-channel scales, i32 biases and calibrated activation
-    /// quantization parameters (postcard tag 1); the tensor set is defined by
-    /// [`crate::quant`].
+    /// Int8 weights with per-channel scales (int16 for the embedding), integer biases and
+    /// calibrated 8- or 16-bit activation quantization parameters (postcard tag 1); the tensor
+    /// set is defined by [`crate::quant`].
     Int8,
 }
 
@@ -55,6 +55,10 @@ pub enum DType {
     I8,
     /// Two's-complement signed 32-bit integer, little-endian (postcard tag 2).
     I32,
+    /// Two's-complement signed 16-bit integer, little-endian (postcard tag 3; format v2).
+    I16,
+    /// Two's-complement signed 64-bit integer, little-endian (postcard tag 4; format v2).
+    I64,
 }
 
 impl DType {
@@ -63,6 +67,8 @@ impl DType {
         match self {
             Self::F32 | Self::I32 => 4,
             Self::I8 => 1,
+            Self::I16 => 2,
+            Self::I64 => 8,
         }
     }
 }
@@ -731,6 +737,10 @@ pub enum TensorData<'t> {
     I8(&'t [i8]),
     /// i32 values.
     I32(&'t [i32]),
+    /// i16 values.
+    I16(&'t [i16]),
+    /// i64 values.
+    I64(&'t [i64]),
 }
 
 impl TensorData<'_> {
@@ -739,6 +749,8 @@ impl TensorData<'_> {
             Self::F32(_) => DType::F32,
             Self::I8(_) => DType::I8,
             Self::I32(_) => DType::I32,
+            Self::I16(_) => DType::I16,
+            Self::I64(_) => DType::I64,
         }
     }
 
@@ -747,6 +759,8 @@ impl TensorData<'_> {
             Self::F32(v) => v.len(),
             Self::I8(v) => v.len(),
             Self::I32(v) => v.len(),
+            Self::I16(v) => v.len(),
+            Self::I64(v) => v.len(),
         }
     }
 }
@@ -924,6 +938,20 @@ pub fn write_model(
             }
             TensorData::I32(v) => {
                 for (c, x) in dst.chunks_exact_mut(4).zip(v) {
+                    for (d, b) in c.iter_mut().zip(x.to_le_bytes()) {
+                        *d = b;
+                    }
+                }
+            }
+            TensorData::I16(v) => {
+                for (c, x) in dst.chunks_exact_mut(2).zip(v) {
+                    for (d, b) in c.iter_mut().zip(x.to_le_bytes()) {
+                        *d = b;
+                    }
+                }
+            }
+            TensorData::I64(v) => {
+                for (c, x) in dst.chunks_exact_mut(8).zip(v) {
                     for (d, b) in c.iter_mut().zip(x.to_le_bytes()) {
                         *d = b;
                     }

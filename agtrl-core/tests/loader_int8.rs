@@ -127,6 +127,24 @@ fn rewrite(file: &[u8], ts: &[Owned]) -> Vec<u8> {
         .iter()
         .map(|t| t.data.iter().map(|b| *b as i8).collect())
         .collect();
+    let i16s: Vec<Vec<i16>> = ts
+        .iter()
+        .map(|t| {
+            t.data
+                .chunks_exact(2)
+                .map(|b| i16::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        })
+        .collect();
+    let i64s: Vec<Vec<i64>> = ts
+        .iter()
+        .map(|t| {
+            t.data
+                .chunks_exact(8)
+                .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        })
+        .collect();
     let specs: Vec<TensorSpec<'_>> = ts
         .iter()
         .enumerate()
@@ -136,6 +154,8 @@ fn rewrite(file: &[u8], ts: &[Owned]) -> Vec<u8> {
             data: match t.dtype {
                 DType::F32 => TensorData::F32(&f32s[i]),
                 DType::I32 => TensorData::I32(&i32s[i]),
+                DType::I16 => TensorData::I16(&i16s[i]),
+                DType::I64 => TensorData::I64(&i64s[i]),
                 _ => TensorData::I8(&i8s[i]),
             },
         })
@@ -163,6 +183,10 @@ fn set_f32(t: &mut Owned, i: usize, v: f32) {
 
 fn set_i32(t: &mut Owned, i: usize, v: i32) {
     t.data[4 * i..4 * i + 4].copy_from_slice(&v.to_le_bytes());
+}
+
+fn set_i64(t: &mut Owned, i: usize, v: i64) {
+    t.data[8 * i..8 * i + 8].copy_from_slice(&v.to_le_bytes());
 }
 
 fn int8_err(r: Result<Model<'static>, LoadError>) -> QuantLoadError {
@@ -196,20 +220,43 @@ fn scales_zero_negative_nonfinite_are_distinct() {
     assert_eq!(problem(-0.01), ScaleProblem::Negative);
     assert_eq!(problem(f32::NAN), ScaleProblem::NonFinite);
     assert_eq!(problem(f32::INFINITY), ScaleProblem::NonFinite);
-    // Activation scales too.
-    let e = int8_err(with("quant.activations", |t| set_f32(t, 2, 0.0)));
+    // Activation scales too: `quant.activations` is `[points, 3]` (scale, zero point, bits).
+    let e = int8_err(with("quant.activations", |t| set_f32(t, 3, 0.0)));
     assert!(matches!(
         e,
         QuantLoadError::BadScale {
             tensor: QTensor::Activations,
+            element: 3,
             problem: ScaleProblem::Zero,
-            ..
         }
     ));
-    let e = int8_err(with("quant.activations", |t| set_f32(t, 3, 200.0)));
+    // Point 1 is 16 bits wide in the default export: its zero point must be 0.
+    let e = int8_err(with("quant.activations", |t| set_f32(t, 4, 1.0)));
     assert_eq!(e, QuantLoadError::BadZeroPoint { point: 1 });
-    let e = int8_err(with("quant.activations", |t| set_f32(t, 3, 0.5)));
-    assert_eq!(e, QuantLoadError::BadZeroPoint { point: 1 });
+    // As an 8-bit point, a zero point must be an integer in -128..=127.
+    let as8 = |zp: f32| {
+        int8_err(with("quant.activations", |t| {
+            set_f32(t, 5, 8.0);
+            set_f32(t, 4, zp);
+        }))
+    };
+    assert_eq!(as8(200.0), QuantLoadError::BadZeroPoint { point: 1 });
+    assert_eq!(as8(0.5), QuantLoadError::BadZeroPoint { point: 1 });
+    // Widths other than 8 and 16.
+    for bits in [0.0, 12.0, 16.5, f32::NAN] {
+        let e = int8_err(with("quant.activations", |t| set_f32(t, 5, bits)));
+        assert_eq!(e, QuantLoadError::BadBits { point: 1 }, "bits {bits}");
+    }
+}
+
+#[test]
+fn eight_bit_points_load_and_run() {
+    // Re-tagging a 16-bit point as 8 bits (zero point 0 is valid there too) gives a model
+    // that loads; its requantization parameters do not depend on the width.
+    let m = with("quant.activations", |t| set_f32(t, 5, 8.0)).unwrap();
+    let q = m.int8().unwrap();
+    let p = q.activation(agtrl_core::quant::model::ActPoint::Embed);
+    assert_eq!((p.bits, p.qmin(), p.qmax()), (8, -128, 127));
 }
 
 #[test]
@@ -241,8 +288,31 @@ fn requantization_defects_are_distinct() {
         matches!(e, QuantLoadError::RequantMismatch { channel: 0, .. }),
         "{e:?}"
     );
-    // A bias at 2^30.
-    let e = int8_err(with("head.bias", |t| set_i32(t, 2, 1 << 30)));
+    // The embedding's 64-bit requantization takes shifts up to 7 only (TFLite's int64 variant).
+    let e = int8_err(with(name, |t| set_i32(t, 1, 8)));
+    assert!(
+        matches!(e, QuantLoadError::BadRequant { channel: 0, .. }),
+        "{e:?}"
+    );
+    // An int8-weight site whose int32 accumulator could overflow for some 16-bit input.
+    let e = int8_err(with("head.bias", |t| set_i32(t, 2, i32::MAX - 1000)));
+    assert!(
+        matches!(
+            e,
+            QuantLoadError::AccumulatorOverflow {
+                tensor: QTensor::Values(agtrl_core::format::TensorKey::HeadWeight),
+                channel: 2
+            }
+        ),
+        "{e:?}"
+    );
+    // The embedding's 64-bit bias at 2^46.
+    let e = int8_err(with("embed.bias", |t| set_i64(t, 2, 1 << 46)));
+    assert!(
+        matches!(e, QuantLoadError::BiasOutOfRange { channel: 2, .. }),
+        "{e:?}"
+    );
+    let e = int8_err(with("embed.bias", |t| set_i64(t, 2, -(1 << 46))));
     assert!(
         matches!(e, QuantLoadError::BiasOutOfRange { channel: 2, .. }),
         "{e:?}"
@@ -258,13 +328,32 @@ fn requantization_defects_are_distinct() {
 #[test]
 fn tensor_set_defects_are_distinct() {
     // Wrong dtype.
-    let e = int8_err(with("embed.bias", |t| t.dtype = DType::F32));
+    let e = int8_err(with("embed.bias", |t| {
+        t.dtype = DType::F32;
+        t.data.truncate(t.data.len() / 2);
+    }));
     assert!(
         matches!(
             e,
             QuantLoadError::WrongDtype {
-                expected: DType::I32,
+                expected: DType::I64,
                 found: DType::F32,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // An int8 embedding (format v1's layout) is refused: v2 embeds with int16 weights.
+    let e = int8_err(with("embed.weight", |t| {
+        t.dtype = DType::I8;
+        t.data = t.data.chunks_exact(2).map(|b| b[1]).collect();
+    }));
+    assert!(
+        matches!(
+            e,
+            QuantLoadError::WrongDtype {
+                expected: DType::I16,
+                found: DType::I8,
                 ..
             }
         ),
@@ -328,6 +417,26 @@ fn tensor_set_defects_are_distinct() {
     let n = write_model(&mut bytes, &cfg, Precision::Int8, &specs).unwrap();
     bytes.truncate(n);
     assert!(matches!(Model::from_bytes(&bytes), Err(LoadError::Int8(_))));
+}
+
+#[test]
+fn version_1_files_ask_for_a_re_export() {
+    for file in [F32, INT8] {
+        let mut v1 = file.to_vec();
+        v1[8] = 1;
+        let e = Model::from_bytes(&v1).unwrap_err();
+        assert_eq!(e, LoadError::UnsupportedVersion(1));
+        assert_eq!(
+            e.to_string(),
+            "format version 1 is older than this build's version 2: re-export the model with this agtrl-export"
+        );
+    }
+    let mut v3 = F32.to_vec();
+    v3[8] = 3;
+    assert_eq!(
+        Model::from_bytes(&v3).unwrap_err().to_string(),
+        "unsupported format version 3 (this build reads version 2)"
+    );
 }
 
 #[test]

@@ -54,9 +54,11 @@ fn tiny_file() -> Vec<u8> {
     out
 }
 
-/// The 792 bytes of `tiny_file()` in format version 1 (preamble, header, payload).
+/// The 792 bytes of `tiny_file()` in format version 2 (preamble, header, payload). Version 2
+/// changed the int8 tensor set only: these f32 bytes differ from version 1's in the version
+/// field and the CRC alone (`...0100...93834960` in v1).
 const PINNED_HEX: &str = concat!(
-    "414754524c4e455401000000cf0100001803000093834960020201010202020000100c656d6265642e77656967687400",
+    "414754524c4e455402000000cf01000018030000989da2ec020201010202020000100c656d6265642e77656967687400",
     "02020200100a656d6265642e626961730001021008216c61796572732e302e73656c665f6174746e2e696e5f70726f6a",
     "5f7765696768740002060220301f6c61796572732e302e73656c665f6174746e2e696e5f70726f6a5f62696173000106",
     "5018226c61796572732e302e73656c665f6174746e2e6f75745f70726f6a2e776569676874000202027010206c617965",
@@ -80,7 +82,7 @@ fn format_bytes() {
     let file = tiny_file();
     let hex: String = file.iter().map(|b| format!("{b:02x}")).collect();
     assert_eq!(
-        FORMAT_VERSION, 1,
+        FORMAT_VERSION, 2,
         "bump the pinned bytes together with the version"
     );
     assert_eq!(

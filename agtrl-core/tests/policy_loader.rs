@@ -61,10 +61,10 @@ fn rejects_wrong_magic() {
 #[test]
 fn rejects_other_version_and_flags() {
     let mut f = tiny_file();
-    f[8] = 2;
+    f[8] = 3;
     assert_eq!(
         Model::from_bytes(&f).unwrap_err(),
-        LoadError::UnsupportedVersion(2)
+        LoadError::UnsupportedVersion(3)
     );
     let mut f = tiny_file();
     f[10] = 1;

@@ -95,7 +95,8 @@ proptest! {
         let mut bias = vec![];
         let mut requant = vec![];
         for c in 0..n {
-            bias.push(fold_bias(b[c], xin.scale, s[c], xin.zero_point, &q[c * k..(c + 1) * k]).unwrap());
+            let wsum: i64 = q[c * k..(c + 1) * k].iter().map(|v| i64::from(*v)).sum();
+            bias.push(fold_bias(b[c], xin.scale, s[c], xin.zero_point, wsum).unwrap() as i32);
             let m = quantize_multiplier(f64::from(xin.scale) * f64::from(s[c]) / f64::from(yq.scale)).unwrap();
             requant.push(m.multiplier);
             requant.push(m.shift);
@@ -104,11 +105,11 @@ proptest! {
         let (bb, rb) = (le(&bias), le(&requant));
         let layer = LinearQ { in_features: k, out_features: n, weights: I8s(&wb), bias: LeI32s(&bb),
             requant: LeI32s(&rb) };
-        let xq: Vec<i8> = x.iter().map(|v| xin.quantize(*v)).collect();
+        let xq: Vec<i8> = x.iter().map(|v| xin.quantize(*v) as i8).collect();
         let mut out = vec![0i8; n];
         layer.forward_rows(&xq, 1, &mut out, yq.zero_point, -128, 127);
         for c in 0..n {
-            let got = yq.dequantize(out[c]);
+            let got = yq.dequantize(i32::from(out[c]));
             let wsum: f32 = (0..k).map(|i| w[c * k + i].abs()).sum();
             let xsum: f32 = x.iter().map(|v| v.abs() + xin.scale).sum();
             let bound = yq.scale * 1.01 + wsum * xin.scale / 2.0 + xsum * s[c] / 2.0

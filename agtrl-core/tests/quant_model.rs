@@ -54,13 +54,14 @@ fn int8_q_values_are_pinned_bit_for_bit() {
     assert_eq!(got, PINNED, "int8 Q values changed: {printable:?}");
 }
 
-/// Q values of the first three tiny_io.json observations (as f32 bits): ≈
-/// [1.0954595, 0.0035449, -0.2629512, -0.2112714], [0.9638301, -0.4709679, -0.4898526,
-/// -0.3259837], [0.9627506, -0.0548956, -0.4831879, 0.0770427].
+/// Q values of the first three tiny_io.json observations (as f32 bits), format v2 defaults
+/// (16-bit activations, GPTQ int8 weights, int16 embedding): ≈
+/// [1.0966104, -0.0035656, -0.2726119, -0.2102669], [0.9656616, -0.4687258, -0.4948932,
+/// -0.3265561], [0.9674678, -0.0561972, -0.4873822, 0.0759699] (torch f32: see tiny_io.json).
 const PINNED: &[&[u32]] = &[
-    &[0x3f8c3804, 0x3b6851e2, 0xbe86a189, 0xbe585784],
-    &[0x3f76bd92, 0xbef122b4, 0xbefacdf4, 0xbea6e757],
-    &[0x3f7676d3, 0xbd60da39, 0xbef76467, 0x3d9dc896],
+    &[0x3f8c5dbb, 0xbb69ac13, 0xbe8b93c9, 0xbe575036],
+    &[0x3f773599, 0xbeeffcd4, 0xbefd62a5, 0xbea7325d],
+    &[0x3f77abf8, 0xbd662f00, 0xbef98a2a, 0x3d9b961d],
 ];
 
 #[test]

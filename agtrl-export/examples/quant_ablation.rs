@@ -1,22 +1,47 @@
-//! Which activation points cost the int8 path its accuracy: fake-quantize one kind of point at a
-//! time in the f32 reference (everything else f32) and report the Q error on held-out
-//! observations of the paper-sized fixture.
+//! Which activation points cost the int8-weight path its accuracy: fake-quantize one kind of
+//! point at a time in the f32 reference (everything else f32, f32 weights), at 8 bits (affine)
+//! and at 16 bits (symmetric), and report the Q error on held-out observations — of the
+//! paper-sized fixture by default, or of any model and recorded observations:
 //!
-//! `cargo run -p agtrl-export --release --example quant_ablation`
+//! `cargo run -p agtrl-export --release --example quant_ablation [-- MODEL.safetensors CALIB.json EVAL.json]`
 
 use agtrl_core::quant::model::{ActPoint, LayerPoint};
 use agtrl_export::calib::parse_samples;
-use agtrl_export::quantize::calibrate;
+use agtrl_export::quantize::{ActBits, QuantOptions, Rounding, calibrate};
 use agtrl_export::reference::forward_fake_quant;
 use agtrl_export::state_dict::StateDict;
 
 fn main() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures");
-    let sd = StateDict::from_file(format!("{dir}/policy.safetensors").as_ref()).unwrap();
-    let json = std::fs::read_to_string(format!("{dir}/policy_io.json")).unwrap();
-    let samples = parse_samples(&json, &sd.config).unwrap();
-    let (calib, eval) = samples.split_at(samples.len() / 2);
-    let acts = calibrate(&sd, calib).unwrap();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (sd, calib, eval) = if let [model, calib, eval] = args.as_slice() {
+        let sd = StateDict::from_file(model.as_ref()).unwrap();
+        let read = |p: &str| parse_samples(&std::fs::read_to_string(p).unwrap(), &sd.config);
+        let (c, e) = (read(calib).unwrap(), read(eval).unwrap());
+        (sd, c, e)
+    } else {
+        let sd = StateDict::from_file(format!("{dir}/policy.safetensors").as_ref()).unwrap();
+        let json = std::fs::read_to_string(format!("{dir}/policy_io.json")).unwrap();
+        let samples = parse_samples(&json, &sd.config).unwrap();
+        let (c, e) = samples.split_at(samples.len() / 2);
+        (sd, c.to_vec(), e.to_vec())
+    };
+    for bits in [8u8, 16] {
+        println!("--- {bits}-bit activation points (f32 weights)");
+        let opts = QuantOptions {
+            act_bits: ActBits::All(bits),
+            rounding: Rounding::Nearest,
+        };
+        let (acts, _) = calibrate(&sd, &calib, &opts).unwrap();
+        ablate(&sd, &acts, &eval);
+    }
+}
+
+fn ablate(
+    sd: &StateDict,
+    acts: &[agtrl_core::quant::ActQuant],
+    eval: &[agtrl_export::calib::Sample],
+) {
     type Pick = Box<dyn Fn(ActPoint) -> bool>;
     let kinds: Vec<(&str, Pick)> = vec![
         ("input", Box::new(|p| p == ActPoint::Input)),
@@ -55,8 +80,8 @@ fn main() {
     for (name, pick) in &kinds {
         let (mut max, mut sum, mut n, mut agree) = (0f32, 0f64, 0usize, 0usize);
         for s in eval {
-            let a = forward_fake_quant(&sd, &s.obs, &s.allow, None, None);
-            let b = forward_fake_quant(&sd, &s.obs, &s.allow, None, Some((&acts, pick.as_ref())));
+            let a = forward_fake_quant(sd, &s.obs, &s.allow, None, None);
+            let b = forward_fake_quant(sd, &s.obs, &s.allow, None, Some((acts, pick.as_ref())));
             let am = (0..a.len()).max_by(|&i, &j| a[i].total_cmp(&a[j])).unwrap();
             let bm = (0..b.len()).max_by(|&i, &j| b[i].total_cmp(&b[j])).unwrap();
             agree += usize::from(am == bm);

@@ -42,9 +42,9 @@ pub struct Report {
     pub checksum: String,
     /// The tensor table.
     pub tensors: Vec<TensorInfo>,
-    /// int8: `(point, scale, zero_point)` of every activation.
+    /// int8: `(point, scale, zero_point, bits)` of every activation.
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub activations: Vec<(String, f32, i32)>,
+    pub activations: Vec<(String, f32, i32, u8)>,
     /// Measured errors from the export sidecar (`<file>.quant.json`), when present.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measured: Option<serde_json::Value>,
@@ -56,7 +56,7 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
     let mut tensors = Vec::new();
     for t in c.tensors() {
         let max_rounding_error = match (t.dtype, parse_int8_name(t.name)) {
-            (DType::I8, Some(QTensor::Values(key))) => {
+            (DType::I8 | DType::I16, Some(QTensor::Values(key))) => {
                 let scale_name = QTensor::Scale(key).to_string();
                 c.tensor(&scale_name).map(|s| {
                     let v = LeF32s(s.data);
@@ -78,8 +78,15 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
         && let Some(a) = c.tensor(agtrl_core::quant::model::ACTIVATIONS)
     {
         let v = LeF32s(a.data);
+        let cols = agtrl_core::quant::model::ACT_COLS;
         for (i, p) in ActPoint::all(model.config().layers).enumerate() {
-            activations.push((format!("{p:?}"), v.get(2 * i), v.get(2 * i + 1) as i32));
+            let at = cols * i;
+            activations.push((
+                format!("{p:?}"),
+                v.get(at),
+                v.get(at + 1) as i32,
+                v.get(at + 2) as u8,
+            ));
         }
     }
     Report {
@@ -135,9 +142,9 @@ pub fn render(r: &Report) -> String {
         let _ = writeln!(s);
     }
     if !r.activations.is_empty() {
-        let _ = writeln!(s, "activations (scale, zero point)");
-        for (p, scale, zp) in &r.activations {
-            let _ = writeln!(s, "  {p:<32} {scale:.6e} {zp}");
+        let _ = writeln!(s, "activations (bits, scale, zero point)");
+        for (p, scale, zp, bits) in &r.activations {
+            let _ = writeln!(s, "  {p:<32} {bits:>2}  {scale:.6e} {zp}");
         }
     }
     if let Some(m) = &r.measured {

@@ -43,7 +43,8 @@ use crate::state_dict::StateDict;
 pub enum Format {
     /// All tensors f32.
     F32,
-    /// int8 weights and activations (see `agtrl_core::quant`).
+    /// int8 weights (int16 for the embedding) and 16- or 8-bit activations (see
+    /// `agtrl_core::quant`; the activation width is a [`quantize::QuantOptions`] choice).
     Int8,
 }
 
@@ -69,8 +70,8 @@ pub struct Exported {
     pub bytes: Vec<u8>,
     /// Per weight tensor, the largest quantization error (empty for f32).
     pub errors: Vec<TensorError>,
-    /// Calibrated activation `(scale, zero_point)` pairs (empty for f32).
-    pub activations: Vec<(f32, i32)>,
+    /// Calibrated activation `(scale, zero_point, bits)` triples (empty for f32).
+    pub activations: Vec<(f32, i32, u8)>,
 }
 
 /// Serializes owned tensors into the agtrl format.
@@ -88,6 +89,8 @@ pub fn write_tensors(
                 Data::F32(v) => TensorData::F32(v),
                 Data::I8(v) => TensorData::I8(v),
                 Data::I32(v) => TensorData::I32(v),
+                Data::I16(v) => TensorData::I16(v),
+                Data::I64(v) => TensorData::I64(v),
             },
         })
         .collect();
@@ -114,9 +117,20 @@ pub fn f32_tensors(sd: &StateDict) -> Vec<OwnedTensor> {
         .collect()
 }
 
-/// Exports `sd` as `format`; int8 is calibrated on `samples` (ignored for f32). The result is
-/// loaded back with `agtrl_core::model::Model::from_bytes` before it is returned.
+/// Exports `sd` as `format`; int8 is calibrated on `samples` (ignored for f32) with the default
+/// [`quantize::QuantOptions`]. The result is loaded back with
+/// `agtrl_core::model::Model::from_bytes` before it is returned.
 pub fn export(sd: &StateDict, format: Format, samples: &[Sample]) -> Result<Exported, ExportError> {
+    export_with(sd, format, samples, &quantize::QuantOptions::default())
+}
+
+/// [`export`] with explicit int8 quantization options.
+pub fn export_with(
+    sd: &StateDict,
+    format: Format,
+    samples: &[Sample],
+    opts: &quantize::QuantOptions,
+) -> Result<Exported, ExportError> {
     let (bytes, errors, activations) = match format {
         Format::F32 => (
             write_tensors(&sd.config, Precision::F32, &f32_tensors(sd))
@@ -125,13 +139,13 @@ pub fn export(sd: &StateDict, format: Format, samples: &[Sample]) -> Result<Expo
             Vec::new(),
         ),
         Format::Int8 => {
-            let q = quantize::quantize(sd, samples)?;
+            let q = quantize::quantize_with(sd, samples, opts)?;
             let bytes = write_tensors(&sd.config, Precision::Int8, &q.tensors)
                 .map_err(ExportError::Write)?;
             let acts = q
                 .activations
                 .iter()
-                .map(|a| (a.scale, a.zero_point))
+                .map(|a| (a.scale, a.zero_point, a.bits))
                 .collect();
             (bytes, q.errors, acts)
         }

@@ -171,7 +171,7 @@ fn import_inspect_infer_embed_happy_path() {
     assert!(src.contains("include_bytes!(\"m8.agtrl\")"), "{src}");
     ok(&["embed", s(&int8_out), "-o", s(&rs), "--inline"]);
     let src = std::fs::read_to_string(&rs).unwrap();
-    assert!(src.contains("pub const MODEL_LEN: usize = 2816;"));
+    assert!(src.contains("pub const MODEL_LEN: usize = 2944;"));
     assert!(!src.contains("include_bytes!"));
 }
 
@@ -262,10 +262,21 @@ fn bad_weight_files_each_get_their_own_message() {
         "not an agtrl weight file (bad magic)",
     );
     // Unsupported version.
-    let mut v2 = good.clone();
-    v2[8] = 2;
-    let p = write("v2.agtrl", &v2);
-    fails_with(&["inspect", s(&p)], "unsupported format version 2");
+    let mut v3 = good.clone();
+    v3[8] = 3;
+    let p = write("v3.agtrl", &v3);
+    fails_with(
+        &["inspect", s(&p)],
+        "unsupported format version 3 (this build reads version 2)",
+    );
+    // A format-1 file (session 1's exporter) names the fix.
+    let mut v1 = good.clone();
+    v1[8] = 1;
+    let p = write("v1.agtrl", &v1);
+    fails_with(
+        &["inspect", s(&p)],
+        "format version 1 is older than this build's version 2: re-export the model",
+    );
     // Checksum mismatch (a payload byte).
     let mut flipped = good.clone();
     let last = flipped.len() - 5;
@@ -328,6 +339,22 @@ fn with_scale(file: &[u8], value: f32) -> Vec<u8> {
         .iter()
         .map(|t| t.3.iter().map(|b| *b as i8).collect())
         .collect();
+    let i16s: Vec<Vec<i16>> = owned
+        .iter()
+        .map(|t| {
+            t.3.chunks_exact(2)
+                .map(|b| i16::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        })
+        .collect();
+    let i64s: Vec<Vec<i64>> = owned
+        .iter()
+        .map(|t| {
+            t.3.chunks_exact(8)
+                .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+                .collect()
+        })
+        .collect();
     let specs: Vec<TensorSpec<'_>> = owned
         .iter()
         .enumerate()
@@ -337,6 +364,8 @@ fn with_scale(file: &[u8], value: f32) -> Vec<u8> {
             data: match t.2 {
                 DType::F32 => TensorData::F32(&f32s[i]),
                 DType::I32 => TensorData::I32(&i32s[i]),
+                DType::I16 => TensorData::I16(&i16s[i]),
+                DType::I64 => TensorData::I64(&i64s[i]),
                 _ => TensorData::I8(&i8s[i]),
             },
         })

@@ -23,7 +23,8 @@ fn f32_export_is_byte_identical_to_the_pinned_file() {
     assert_eq!(out.bytes, pinned);
     assert_eq!(out.bytes.len(), 3280);
     let c = Container::parse(&out.bytes).unwrap();
-    assert_eq!(c.checksum(), 0x583b_61cb);
+    // v1 -> v2 changed only the version field (and so the CRC) of f32 files: 0x583b61cb in v1.
+    assert_eq!(c.checksum(), 0x5daf_2cf5);
     assert_eq!(c.precision(), Precision::F32);
 }
 
@@ -35,13 +36,13 @@ fn int8_export_is_byte_identical_to_the_pinned_file() {
     let out = export(&sd, Format::Int8, &samples).unwrap();
     let pinned = std::fs::read(format!("{DIR}/tiny.int8.agtrl")).unwrap();
     assert_eq!(out.bytes, pinned);
-    assert_eq!(out.bytes.len(), 2816);
-    // The preamble, byte for byte: magic, version 1, flags 0, header_len 0x393, file_len 0xb00,
+    assert_eq!(out.bytes.len(), 2944);
+    // The preamble, byte for byte: magic, version 2, flags 0, header_len 0x395, file_len 0xb80,
     // CRC-32.
-    assert_eq!(FORMAT_VERSION, 1);
+    assert_eq!(FORMAT_VERSION, 2);
     assert_eq!(
         &out.bytes[..24],
-        b"AGTRLNET\x01\x00\x00\x00\x93\x03\x00\x00\x00\x0b\x00\x00\x85\xac\x7d\x66"
+        b"AGTRLNET\x02\x00\x00\x00\x95\x03\x00\x00\x80\x0b\x00\x00\xb7\x0f\xeb\x2d"
     );
     let c = Container::parse(&out.bytes).unwrap();
     assert_eq!(c.precision(), Precision::Int8);

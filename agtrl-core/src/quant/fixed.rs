@@ -11,6 +11,11 @@
 pub const MIN_SHIFT: i32 = -31;
 /// Largest left shift a requantization multiplier may carry (TFLite's single-rounding limit).
 pub const MAX_SHIFT: i32 = 30;
+/// Largest left shift [`multiply_by_quantized_multiplier_64`] accepts (TFLite asserts
+/// `shift < 8` in its int64 variant).
+pub const MAX_SHIFT_64: i32 = 7;
+/// Accumulators given to [`multiply_by_quantized_multiplier_64`] must lie in `[-2^47, 2^47)`.
+pub const ACC64_LIMIT: i64 = 1 << 47;
 
 /// `(a * b * 2) >> 32`, rounded to nearest (ties away from zero), saturating the one overflowing
 /// case `i32::MIN * i32::MIN` to `i32::MAX`. gemmlowp's `SaturatingRoundingDoublingHighMul`.
@@ -57,6 +62,30 @@ pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> 
         saturating_rounding_doubling_high_mul(shifted, multiplier),
         right,
     )
+}
+
+/// `x * M * 2^shift` for a 64-bit accumulator: TFLite's
+/// `MultiplyByQuantizedMultiplier(int64_t x, int32_t quantized_multiplier, int shift)` (the
+/// requantization of its 16x8 kernels). The Q0.31 multiplier is first rounded to 16 bits
+/// (`(m + 2^15) >> 16`, or `0x7FFF` when that would overflow), then one rounding right shift by
+/// `15 - shift`: single rounding, round half up.
+///
+/// TFLite's preconditions (`multiplier >= 0`, `shift` in `-31..=7`, `|x| < 2^47`) are enforced
+/// by the loader; here `x` and `shift` are clamped and a negative multiplier is treated as 0 so
+/// that the function stays total. The result saturates to `i32`.
+#[inline]
+pub fn multiply_by_quantized_multiplier_64(x: i64, multiplier: i32, shift: i32) -> i32 {
+    let m = i64::from(multiplier.max(0));
+    let reduced = if m < 0x7FFF_0000 {
+        (m + (1 << 15)) >> 16
+    } else {
+        0x7FFF
+    };
+    let total_shift = (15 - shift.clamp(MIN_SHIFT, MAX_SHIFT_64)) as u32; // 8..=46
+    let x = x.clamp(-ACC64_LIMIT, ACC64_LIMIT - 1);
+    // |x| < 2^47 and reduced <= 2^15: the product stays below 2^62.
+    let result = (x * reduced + (1i64 << (total_shift - 1))) >> total_shift;
+    result.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 
 /// A real multiplier in the form TFLite stores it: `real ≈ multiplier / 2^31 * 2^shift`,
@@ -143,6 +172,12 @@ impl QuantizedMultiplier {
         }
         let m = i64::from(self.multiplier).abs();
         (MIN_SHIFT..=MAX_SHIFT).contains(&self.shift) && (1i64 << 30..1i64 << 31).contains(&m)
+    }
+
+    /// Apply to a 64-bit accumulator ([`multiply_by_quantized_multiplier_64`]).
+    #[inline]
+    pub fn apply_64(self, x: i64) -> i32 {
+        multiply_by_quantized_multiplier_64(x, self.multiplier, self.shift)
     }
 
     /// The real number this pair stands for (`multiplier / 2^31 * 2^shift`).

@@ -2,15 +2,19 @@
 //! forward pass ([`QModel::forward`]).
 //!
 //! # Where each step runs (and what it needs from the target)
+//! "act" is an activation code, 16-bit symmetric or 8-bit affine per point as the file says
+//! (the exporter's default: 16 bits everywhere), always held in an `i16`.
+//!
 //! | step | arithmetic |
 //! |---|---|
-//! | input quantization (`obs` f32 → int8) | f32 divide + round per feature |
-//! | embed, in_proj, out_proj / message, linear1, linear2 | **int8 × int8 → int32, integer requantization** |
-//! | attention scores `q·k` | **int8 × int8 → int32** |
+//! | input quantization (`obs` f32 → act) | f32 divide + round per feature |
+//! | embed | **act × int16 weights → int64, TFLite int64 requantization** (`feat_dim × hidden` MACs) |
+//! | in_proj, out_proj / message, linear1, linear2 | **act × int8 weights → int32, integer requantization** |
+//! | attention scores `q·k` | **act × act → int64** |
 //! | softmax over allowed keys | f32 (`libm::expf`), probabilities then rounded to Q15 |
-//! | attention-weighted values `p·v` | **Q15 × int8 → int32, integer requantization** |
+//! | attention-weighted values `p·v` | **Q15 × act → int32, integer requantization** |
 //! | residual add + LayerNorm | f32 (dequantize, normalize with `libm::sqrtf`, requantize) |
-//! | head | int8 × int8 → int32, then one f32 multiply per action (Q values are f32) |
+//! | head | act × int8 → int32, then one f32 multiply per action (Q values are f32) |
 //!
 //! All MACs of the linear layers and of `q·k`, `p·v` are integer. Softmax, LayerNorm and the
 //! input/output conversions are the documented mixed-precision part: `O(rows² · heads)` exps and
@@ -25,15 +29,21 @@
 
 use core::fmt;
 
-use super::fixed::{MAX_SHIFT, MIN_SHIFT, QuantizedMultiplier, quantize_multiplier};
+use core::ops::Range;
+
+use super::fixed::{
+    ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, quantize_multiplier,
+};
 use super::kernels::{I8s, LeF32s, LeI32s, LinearQ};
-use super::{ActQuant, BIAS_LIMIT};
+use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
 use crate::format::{Container, DType, LayerTensor, Shape, TensorKey, TensorView};
 
-/// Name of the `[2 + 9 × layers, 2]` f32 tensor of activation `(scale, zero_point)` pairs, in
-/// [`ActPoint::index`] order.
+/// Name of the `[2 + 9 × layers, 3]` f32 tensor of activation `(scale, zero_point, bits)`
+/// triples, in [`ActPoint::index`] order.
 pub const ACTIVATIONS: &str = "quant.activations";
+/// Columns of [`ACTIVATIONS`]: scale, zero point, bits.
+pub const ACT_COLS: usize = 3;
 /// Suffix of a weight's per-output-channel f32 scale tensor (`embed.weight.scale`).
 pub const SCALE_SUFFIX: &str = ".scale";
 /// Suffix of a weight's `[out, 2]` i32 `(multiplier, shift)` tensor (`embed.weight.requant`).
@@ -207,12 +217,27 @@ pub enum QuantLoadError {
         /// What is wrong with it.
         problem: ScaleProblem,
     },
-    /// An activation zero point is not an integer in `-128..=127`.
+    /// An activation point's width is neither 8 nor 16.
+    BadBits {
+        /// Row of the activation point in [`ACTIVATIONS`].
+        point: u32,
+    },
+    /// An int8-weight site's int32 accumulator could overflow:
+    /// `|bias| + max|code| · Σ_k |w[c][k]| >= 2^31` for this channel.
+    AccumulatorOverflow {
+        /// The weight tensor.
+        tensor: QTensor,
+        /// Output channel.
+        channel: u32,
+    },
+    /// An activation zero point is not an integer in `-128..=127` (8 bits) or not `0`
+    /// (16 bits).
     BadZeroPoint {
         /// Row of the activation point in [`ACTIVATIONS`].
         point: u32,
     },
-    /// A requantization shift is outside `-31..=30` or its multiplier outside `[2^30, 2^31)`.
+    /// A requantization shift is outside `-31..=30` (`-31..=7` for the embedding's 64-bit
+    /// requantization) or its multiplier outside `[2^30, 2^31)`.
     BadRequant {
         /// The tensor.
         tensor: QTensor,
@@ -226,7 +251,7 @@ pub enum QuantLoadError {
         /// Output channel.
         channel: u32,
     },
-    /// A bias's magnitude is `>= 2^30` (int32 accumulation could overflow).
+    /// The embedding's 64-bit bias has a magnitude `>= 2^46`.
     BiasOutOfRange {
         /// The bias tensor.
         tensor: QTensor,
@@ -283,9 +308,16 @@ impl fmt::Display for QuantLoadError {
                 };
                 write!(f, "scale {element} of {tensor} is {what}")
             }
+            Self::BadBits { point } => {
+                write!(f, "activation point {point} is neither 8 nor 16 bits wide")
+            }
+            Self::AccumulatorOverflow { tensor, channel } => write!(
+                f,
+                "{tensor} channel {channel}: |bias| + max|input| * sum|w| reaches 2^31 (int32 accumulator could overflow)"
+            ),
             Self::BadZeroPoint { point } => write!(
                 f,
-                "activation point {point} has a zero point outside -128..=127"
+                "activation point {point} has a zero point outside -128..=127 (8 bits) or not 0 (16 bits)"
             ),
             Self::BadRequant { tensor, channel } => write!(
                 f,
@@ -296,7 +328,7 @@ impl fmt::Display for QuantLoadError {
                 "{tensor} channel {channel}: stored multiplier/shift disagree with the stored scales"
             ),
             Self::BiasOutOfRange { tensor, channel } => {
-                write!(f, "{tensor} channel {channel}: |bias| >= 2^30")
+                write!(f, "{tensor} channel {channel}: |bias| >= 2^46")
             }
             Self::NonFinite { tensor, element } => {
                 write!(f, "{tensor} element {element} is not finite")
@@ -318,6 +350,93 @@ pub struct QLinear<'a> {
     pub linear: LinearQ<'a>,
     /// `[out]` f32 weight scales.
     pub w_scale: LeF32s<'a>,
+}
+
+/// A borrowed run of little-endian `i16` values stored as raw bytes (any alignment).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct I16s<'a>(pub &'a [u8]);
+
+impl I16s<'_> {
+    /// Number of values.
+    #[inline]
+    pub fn len(self) -> usize {
+        self.0.len() / 2
+    }
+    /// `true` when empty.
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0.len() < 2
+    }
+    /// Value `i`, or `0` past the end (never reached on a validated model).
+    #[inline]
+    pub fn get(self, i: usize) -> i16 {
+        let at = i.wrapping_mul(2);
+        match at.checked_add(2).and_then(|end| self.0.get(at..end)) {
+            Some(&[a, b]) => i16::from_le_bytes([a, b]),
+            _ => 0,
+        }
+    }
+}
+
+/// A borrowed run of little-endian `i64` values stored as raw bytes (any alignment).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LeI64s<'a>(pub &'a [u8]);
+
+impl LeI64s<'_> {
+    /// Number of values.
+    #[inline]
+    pub fn len(self) -> usize {
+        self.0.len() / 8
+    }
+    /// `true` when empty.
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0.len() < 8
+    }
+    /// Value `i`, or `0` past the end (never reached on a validated model).
+    #[inline]
+    pub fn get(self, i: usize) -> i64 {
+        let at = i.wrapping_mul(8);
+        match at
+            .checked_add(8)
+            .and_then(|end| self.0.get(at..end))
+            .and_then(|b| <[u8; 8]>::try_from(b).ok())
+        {
+            Some(b) => i64::from_le_bytes(b),
+            None => 0,
+        }
+    }
+}
+
+/// The embedding of a validated model: int16 weights, int64 biases (input zero point folded
+/// in), 64-bit requantization, f32 weight scales.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct QEmbed<'a> {
+    /// Input features (`feat_dim`).
+    pub in_features: usize,
+    /// Output features (`hidden`).
+    pub out_features: usize,
+    /// `[hidden, feat_dim]` int16.
+    pub weights: I16s<'a>,
+    /// `[hidden]` int64.
+    pub bias: LeI64s<'a>,
+    /// `[hidden, 2]` `(multiplier, shift)` for [`QuantizedMultiplier::apply_64`].
+    pub requant: LeI32s<'a>,
+    /// `[hidden]` f32 weight scales.
+    pub w_scale: LeF32s<'a>,
+}
+
+impl QEmbed<'_> {
+    /// `bias[c] + Σ_k x[k] w[c][k]` in int64 (exact: the loader bounds it below `2^47`).
+    #[inline]
+    pub fn accumulate(&self, x: &[i16], c: usize) -> i64 {
+        let k = self.in_features;
+        let mut acc = self.bias.get(c);
+        for (i, xi) in x.iter().enumerate().take(k) {
+            acc += i64::from(*xi) * i64::from(self.weights.get(c * k + i));
+        }
+        acc
+    }
 }
 
 /// One validated int8 layer.
@@ -342,7 +461,7 @@ pub struct QLayer<'a> {
 pub struct QModel<'a> {
     config: ModelConfig,
     acts: LeF32s<'a>,
-    embed: QLinear<'a>,
+    embed: QEmbed<'a>,
     layers: [QLayer<'a>; MAX_LAYERS],
     head: QLinear<'a>,
 }
@@ -361,6 +480,9 @@ pub struct LinearSite {
     pub inp: usize,
     /// Activation point of the input.
     pub in_point: ActPoint,
+    /// `true` for the embedding: int16 weights, int64 bias and accumulator, 64-bit
+    /// requantization. Every other site has int8 weights, an int32 bias and accumulator.
+    pub wide: bool,
     /// Output points: `None` for the head (dequantized in f32), else the point of output
     /// channel `c` is `out_points[c / hidden]` (in_proj maps its thirds to Q, K, V; every other
     /// site has three equal entries).
@@ -396,6 +518,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
         out: h,
         inp: d,
         in_point: ActPoint::Input,
+        wide: true,
         out_points: Some([ActPoint::Embed; 3]),
     };
     let per_layer = (0..layers).flat_map(move |l| {
@@ -407,6 +530,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
                 out: h,
                 inp: h,
                 in_point: p(LayerPoint::Context),
+                wide: false,
                 out_points: Some([p(LayerPoint::Mix); 3]),
             }
         } else {
@@ -416,6 +540,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
                 out: 3 * h,
                 inp: h,
                 in_point: ActPoint::layer_input(l),
+                wide: false,
                 out_points: Some([
                     p(LayerPoint::Query),
                     p(LayerPoint::Key),
@@ -429,6 +554,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
             out: h,
             inp: h,
             in_point: p(LayerPoint::Context),
+            wide: false,
             out_points: Some([p(LayerPoint::Mix); 3]),
         });
         let l1 = Site {
@@ -437,6 +563,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
             out: f,
             inp: h,
             in_point: p(LayerPoint::Norm1),
+            wide: false,
             out_points: Some([p(LayerPoint::FfnHidden); 3]),
         };
         let l2 = Site {
@@ -445,6 +572,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
             out: h,
             inp: f,
             in_point: p(LayerPoint::FfnHidden),
+            wide: false,
             out_points: Some([p(LayerPoint::FfnOut); 3]),
         };
         [Some(mix), out_proj, Some(l1), Some(l2)]
@@ -457,6 +585,7 @@ fn sites(config: &ModelConfig) -> impl Iterator<Item = Site> + '_ {
         out: a,
         inp: h,
         in_point: ActPoint::layer_input(layers),
+        wide: false,
         out_points: None,
     };
     core::iter::once(embed)
@@ -474,7 +603,8 @@ const NORM_TENSORS: [LayerTensor; 4] = [
 /// Every int8 tensor a network with `config` needs, with its dtype and shape, in the order the
 /// exporter writes them: `quant.activations`, then per linear site (PyTorch order) weight, bias,
 /// `.scale`, `.requant` (no `.requant` for the head), with each layer's four LayerNorm tensors
-/// after its linear sites.
+/// after its linear sites. The embedding's weight is I16 and its bias I64; every other weight
+/// I8 with an I32 bias.
 pub fn expected_int8_tensors(
     config: &ModelConfig,
 ) -> impl Iterator<Item = (QTensor, DType, Shape)> + '_ {
@@ -488,7 +618,7 @@ pub fn expected_int8_tensors(
     let acts = core::iter::once((
         QTensor::Activations,
         DType::F32,
-        shape(&[activation_count(config.layers.min(MAX_LAYERS)), 2]),
+        shape(&[activation_count(config.layers.min(MAX_LAYERS)), ACT_COLS]),
     ));
     let layers = config.layers.min(MAX_LAYERS);
     let linear = sites(config).flat_map(move |s| {
@@ -499,9 +629,14 @@ pub fn expected_int8_tensors(
             TensorKey::Layer(l, LayerTensor::Linear2Weight) if usize::from(l) < layers => Some(l),
             _ => None,
         };
+        let (wt, bt) = if s.wide {
+            (DType::I16, DType::I64)
+        } else {
+            (DType::I8, DType::I32)
+        };
         [
-            Some((QTensor::Values(s.weight), DType::I8, shape(&[s.out, s.inp]))),
-            Some((QTensor::Values(s.bias), DType::I32, shape(&[s.out]))),
+            Some((QTensor::Values(s.weight), wt, shape(&[s.out, s.inp]))),
+            Some((QTensor::Values(s.bias), bt, shape(&[s.out]))),
             Some((QTensor::Scale(s.weight), DType::F32, shape(&[s.out]))),
             requant,
         ]
@@ -601,12 +736,26 @@ impl<'a> QModel<'a> {
             }
         }
         let get = |t: QTensor| find(c, t).map(|v| v.data).ok_or(QuantLoadError::Missing(t));
-        // 3. Activation scales and zero points.
+        // 3. Activation scales, zero points and widths.
         let acts = LeF32s(get(QTensor::Activations)?);
-        for p in 0..acts.len() / 2 {
-            check_scale(QTensor::Activations, 2 * p, acts.get(2 * p))?;
-            let zp = acts.get(2 * p + 1);
-            if !(-128.0..=127.0).contains(&zp) || libm::roundf(zp) != zp {
+        for p in 0..acts.len() / ACT_COLS {
+            let at = ACT_COLS * p;
+            check_scale(QTensor::Activations, at, acts.get(at))?;
+            let bits = acts.get(at + 2);
+            let wide = if bits == f32::from(BITS_8) {
+                false
+            } else if bits == f32::from(BITS_16) {
+                true
+            } else {
+                return Err(QuantLoadError::BadBits { point: p as u32 });
+            };
+            let zp = acts.get(at + 1);
+            let zp_ok = if wide {
+                zp == 0.0
+            } else {
+                (-128.0..=127.0).contains(&zp) && libm::roundf(zp) == zp
+            };
+            if !zp_ok {
                 return Err(QuantLoadError::BadZeroPoint { point: p as u32 });
             }
         }
@@ -615,13 +764,13 @@ impl<'a> QModel<'a> {
         let mut model = Self {
             config,
             acts,
-            embed: QLinear::default(),
+            embed: QEmbed::default(),
             layers: [QLayer::default(); MAX_LAYERS],
             head: QLinear::default(),
         };
         for s in sites(&config) {
             let w = get(QTensor::Values(s.weight))?;
-            let b = LeI32s(get(QTensor::Values(s.bias))?);
+            let b = get(QTensor::Values(s.bias))?;
             let ws = LeF32s(get(QTensor::Scale(s.weight))?);
             let rq = match s.out_points {
                 Some(_) => LeI32s(get(QTensor::Requant(s.weight))?),
@@ -631,11 +780,28 @@ impl<'a> QModel<'a> {
             for ch in 0..s.out {
                 let scale = ws.get(ch);
                 check_scale(QTensor::Scale(s.weight), ch, scale)?;
-                if b.get(ch).unsigned_abs() >= BIAS_LIMIT as u32 {
-                    return Err(QuantLoadError::BiasOutOfRange {
-                        tensor: QTensor::Values(s.bias),
-                        channel: ch as u32,
-                    });
+                if s.wide {
+                    // |acc| <= |b| + inp · 2^15 · 2^15 < 2^46 + 2^40 < 2^47 (inp <= 1024).
+                    if LeI64s(b).get(ch).unsigned_abs() >= BIAS64_LIMIT as u64 {
+                        return Err(QuantLoadError::BiasOutOfRange {
+                            tensor: QTensor::Values(s.bias),
+                            channel: ch as u32,
+                        });
+                    }
+                    debug_assert!((s.inp as i64) << 30 < ACC64_LIMIT - BIAS64_LIMIT);
+                } else {
+                    let wsum: i64 = I8s(w)
+                        .window(ch * s.inp, s.inp)
+                        .iter()
+                        .map(|v| i64::from((*v as i8).unsigned_abs()))
+                        .sum();
+                    let bias = i64::from(LeI32s(b).get(ch));
+                    if !acc_fits_i32(bias, wsum, x_in.code_abs_max()) {
+                        return Err(QuantLoadError::AccumulatorOverflow {
+                            tensor: QTensor::Values(s.weight),
+                            channel: ch as u32,
+                        });
+                    }
                 }
                 let Some(out_point) = s.out_point(ch, config.hidden) else {
                     continue;
@@ -645,7 +811,8 @@ impl<'a> QModel<'a> {
                     shift: rq.get(2 * ch + 1),
                 };
                 let tensor = QTensor::Requant(s.weight);
-                if !stored.is_canonical() {
+                let wide_ok = !s.wide || (stored.multiplier >= 0 && stored.shift <= MAX_SHIFT_64);
+                if !stored.is_canonical() || !wide_ok {
                     return Err(QuantLoadError::BadRequant {
                         tensor,
                         channel: ch as u32,
@@ -662,18 +829,28 @@ impl<'a> QModel<'a> {
                     });
                 }
             }
+            if s.wide {
+                model.embed = QEmbed {
+                    in_features: s.inp,
+                    out_features: s.out,
+                    weights: I16s(w),
+                    bias: LeI64s(b),
+                    requant: rq,
+                    w_scale: ws,
+                };
+                continue;
+            }
             let q = QLinear {
                 linear: LinearQ {
                     in_features: s.inp,
                     out_features: s.out,
                     weights: I8s(w),
-                    bias: b,
+                    bias: LeI32s(b),
                     requant: rq,
                 },
                 w_scale: ws,
             };
             match s.weight {
-                TensorKey::EmbedWeight => model.embed = q,
                 TensorKey::HeadWeight => model.head = q,
                 TensorKey::Layer(l, t) => {
                     if let Some(layer) = model.layers.get_mut(usize::from(l)) {
@@ -738,9 +915,10 @@ impl<'a> QModel<'a> {
     /// `allow[j]` bit `k` ⇔ row `j` may attend to row `k`, into `q_out[..n_actions]` (f32 Q
     /// values). `residual` are two f32 `[R][H]` buffers (the f32 scratch's, unused by int8
     /// models) that carry the residual stream in f32: every LayerNorm reads its residual input
-    /// exactly and writes its output both in f32 (the next residual) and in int8 (the next
-    /// matrix multiply's input). After the call `residual.0[r]` is row `r`'s final hidden state. The caller (the step API) has validated the inputs; this function stays total
-    /// regardless (short buffers are treated as zero-padded, never indexed out of bounds).
+    /// exactly and writes its output both in f32 (the next residual) and as activation codes
+    /// (the next matrix multiply's input). After the call `residual.0[r]` is row `r`'s final
+    /// hidden state. The caller (the step API) has validated the inputs; this function stays
+    /// total regardless (short buffers are treated as zero-padded, never indexed out of bounds).
     ///
     /// # Errors
     /// [`ScratchShortfall`] when the scratch's const dimensions are smaller than the model.
@@ -753,7 +931,7 @@ impl<'a> QModel<'a> {
         q_out: &mut [f32],
     ) -> Result<(), ScratchShortfall> {
         let cfg = &self.config;
-        let (d, h, f) = (cfg.feat_dim, cfg.hidden, cfg.ffn);
+        let (d, h) = (cfg.feat_dim, cfg.hidden);
         let rows = allow.len().min(MAX_ROWS);
         if rows > R {
             return Err(ScratchShortfall::Rows { needed: rows });
@@ -761,8 +939,10 @@ impl<'a> QModel<'a> {
         if h > H {
             return Err(ScratchShortfall::Hidden { needed: h });
         }
-        if f > F || d > F {
-            return Err(ScratchShortfall::Ffn { needed: f.max(d) });
+        if cfg.ffn > F || d > F {
+            return Err(ScratchShortfall::Ffn {
+                needed: cfg.ffn.max(d),
+            });
         }
         let heads = cfg.heads.max(1);
         let dh = h / heads;
@@ -782,34 +962,30 @@ impl<'a> QModel<'a> {
         let k = k.as_flattened_mut();
         let v = v.as_flattened_mut();
         let ctx = ctx.as_flattened_mut();
+        let ffn = ffn.as_flattened_mut();
 
         // 1. Per row: quantize the observation (staged in the FFN row buffer), embed + ReLU.
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
+        let emb = &self.embed;
         for r in 0..rows {
             for (c, dst) in ffn.iter_mut().enumerate().take(d) {
-                *dst = a_in.quantize(obs.get(r * d + c).copied().unwrap_or(0.0));
+                *dst = a_in.quantize(obs.get(r * d + c).copied().unwrap_or(0.0)) as i16;
             }
-            // One int32 accumulator per channel feeds both the int8 activation (integer
+            // One int64 accumulator per channel feeds both the activation code (integer
             // requantization, fused ReLU) and the f32 residual (dequantized, ReLU).
             let xin = ffn.get(..d).unwrap_or(&[]);
-            let lin = &self.embed.linear;
             let mut res = res_a.get_mut(r);
             for c in 0..h {
-                let acc = lin.accumulate(xin, c);
-                let y = super::fixed::multiply_by_quantized_multiplier(
+                let acc = emb.accumulate(xin, c);
+                let y = super::fixed::multiply_by_quantized_multiplier_64(
                     acc,
-                    lin.requant.get(2 * c),
-                    lin.requant.get(2 * c + 1),
+                    emb.requant.get(2 * c),
+                    emb.requant.get(2 * c + 1),
                 );
-                let zp = a_emb.zero_point;
-                set(
-                    x,
-                    r * h + c,
-                    y.saturating_add(zp).max(zp).clamp(-128, 127) as i8,
-                );
+                set(x, r * h + c, store(y, a_emb, true));
                 if let Some(slot) = res.as_mut().and_then(|row| row.get_mut(c)) {
-                    *slot = (acc as f32 * (a_in.scale * self.embed.w_scale.get(c))).max(0.0);
+                    *slot = (acc as f32 * (a_in.scale * emb.w_scale.get(c))).max(0.0);
                 }
             }
         }
@@ -834,24 +1010,34 @@ impl<'a> QModel<'a> {
                                 sum += res_at(res_a, j, c);
                             }
                             let mean = if n == 0 { 0.0 } else { sum / n as f32 };
-                            set(ctx, i * h + c, a_ctx.quantize(own + mean));
+                            set(ctx, i * h + c, a_ctx.quantize(own + mean) as i16);
                         }
                     }
-                    layer.mix_in.linear.forward_rows(
+                    linear_rows(
+                        &layer.mix_in.linear,
                         ctx,
                         out_rows,
-                        q,
-                        a_mix.zero_point,
-                        a_mix.zero_point,
-                        127,
+                        0..h,
+                        (q, h),
+                        a_mix,
+                        true,
                     );
                 }
                 AttentionKind::Softmax | AttentionKind::Uniform => {
-                    self.in_proj(layer, l, x, (out_rows, rows), q, k, v);
                     let (a_q, a_k, a_v) = (
                         pt(LayerPoint::Query),
                         pt(LayerPoint::Key),
                         pt(LayerPoint::Value),
+                    );
+                    // in_proj: one linear, three output points; queries only for the rows this
+                    // layer updates, keys and values for every row.
+                    in_proj(
+                        &layer.mix_in.linear,
+                        x,
+                        (out_rows, rows),
+                        h,
+                        [q, k, v],
+                        [a_q, a_k, a_v],
                     );
                     let alpha = a_q.scale * a_k.scale / libm::sqrtf(dh as f32);
                     let uniform = matches!(cfg.attention, AttentionKind::Uniform);
@@ -867,12 +1053,12 @@ impl<'a> QModel<'a> {
                                 rows,
                                 uniform,
                                 |j| {
+                                    // |codes| <= 2^16 after the zero points: int64.
                                     let kj = window(k, j * h + off, dh);
-                                    let mut acc = 0i32;
+                                    let mut acc = 0i64;
                                     for (a, b) in qi.iter().zip(kj) {
-                                        let d = (i32::from(*a) - a_q.zero_point)
-                                            * (i32::from(*b) - a_k.zero_point);
-                                        acc = acc.wrapping_add(d);
+                                        acc += i64::from(i32::from(*a) - a_q.zero_point)
+                                            * i64::from(i32::from(*b) - a_k.zero_point);
                                     }
                                     acc as f32 * alpha
                                 },
@@ -880,6 +1066,8 @@ impl<'a> QModel<'a> {
                                 &mut probs,
                             );
                             for t in 0..dh {
+                                // Σ_j P_j <= 2^15 + rows/2 and |v - zp| <= 2^15 + 255: the sum
+                                // stays below 2^31.
                                 let mut acc = 0i32;
                                 for (j, p) in probs.iter().enumerate().take(rows) {
                                     if *p != 0 {
@@ -887,22 +1075,13 @@ impl<'a> QModel<'a> {
                                         acc = acc.wrapping_add(p * vj);
                                     }
                                 }
-                                let y = layer
-                                    .ctx_requant
-                                    .apply(acc)
-                                    .saturating_add(a_ctx.zero_point);
-                                set(ctx, i * h + off + t, y.clamp(-128, 127) as i8);
+                                let y = layer.ctx_requant.apply(acc);
+                                set(ctx, i * h + off + t, store(y, a_ctx, false));
                             }
                         }
                     }
-                    layer.out_proj.linear.forward_rows(
-                        ctx,
-                        out_rows,
-                        q,
-                        a_mix.zero_point,
-                        -128,
-                        127,
-                    );
+                    let lin = &layer.out_proj.linear;
+                    linear_rows(lin, ctx, out_rows, 0..h, (q, h), a_mix, false);
                 }
             }
             // 3. norm1(x + mix) → `k`.
@@ -916,23 +1095,17 @@ impl<'a> QModel<'a> {
                 h,
                 row_f32,
             );
-            // 4. FFN per row: relu(linear1) → the FFN row buffer, linear2 → `v`.
+            // 4. FFN: relu(linear1) → the FFN buffer, linear2 → `v`, two rows at a time (so
+            // the kernel's 2-row tiles reuse every weight word).
             let (a_fh, a_fo) = (pt(LayerPoint::FfnHidden), pt(LayerPoint::FfnOut));
-            for r in 0..out_rows {
-                let n1 = k.get(r * h..(r + 1) * h).unwrap_or(&[]);
-                layer.linear1.linear.forward_rows(
-                    n1,
-                    1,
-                    ffn,
-                    a_fh.zero_point,
-                    a_fh.zero_point,
-                    127,
-                );
-                let out = v.get_mut(r * h..(r + 1) * h).unwrap_or(&mut []);
-                layer
-                    .linear2
-                    .linear
-                    .forward_rows(ffn, 1, out, a_fo.zero_point, -128, 127);
+            let f = cfg.ffn;
+            for r in (0..out_rows).step_by(2) {
+                let n = (out_rows - r).min(2);
+                let n1 = k.get(r * h..(r + n) * h).unwrap_or(&[]);
+                linear_rows(&layer.linear1.linear, n1, n, 0..f, (ffn, f), a_fh, true);
+                let out = v.get_mut(r * h..(r + n) * h).unwrap_or(&mut []);
+                let hid = ffn.get(..n * f).unwrap_or(&[]);
+                linear_rows(&layer.linear2.linear, hid, n, 0..h, (out, h), a_fo, false);
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.
             layer_norm_rows(
@@ -948,51 +1121,109 @@ impl<'a> QModel<'a> {
         // 6. Head on row 0: int32 accumulators, dequantized per action in f32.
         let a_last = self.activation(ActPoint::layer_input(cfg.layers));
         let row0 = x.get(..h).unwrap_or(&[]);
-        for (c, out) in q_out.iter_mut().enumerate().take(cfg.n_actions) {
-            let acc = self.head.linear.accumulate(row0, c);
-            *out = acc as f32 * (a_last.scale * self.head.w_scale.get(c));
-        }
+        let n = cfg.n_actions;
+        for_each_acc_i16(&self.head.linear, row0, 1, 0..n, |_, c, acc| {
+            if let Some(out) = q_out.get_mut(c) {
+                *out = acc as f32 * (a_last.scale * self.head.w_scale.get(c));
+            }
+        });
         Ok(())
     }
+}
 
-    /// in_proj: one int8 linear with three output points (Q, K, V), written to three buffers.
-    #[allow(clippy::too_many_arguments)]
-    fn in_proj(
-        &self,
-        layer: &QLayer<'_>,
-        l: usize,
-        x: &[i8],
-        (q_rows, rows): (usize, usize),
-        q: &mut [i8],
-        k: &mut [i8],
-        v: &mut [i8],
-    ) {
-        let h = self.config.hidden;
-        let lin = &layer.mix_in.linear;
-        let points = [LayerPoint::Query, LayerPoint::Key, LayerPoint::Value];
-        for (part, (dst, p)) in [q, k, v].into_iter().zip(points).enumerate() {
-            let a = self.activation(ActPoint::Layer(l as u8, p));
-            // Queries only for the rows this layer updates; keys and values for every row.
-            let n = if part == 0 { q_rows } else { rows };
-            for r in 0..n {
-                let xr = x.get(r * h..(r + 1) * h).unwrap_or(&[]);
-                for c in 0..h {
-                    let ch = part * h + c;
-                    let acc = lin.accumulate(xr, ch);
-                    let y = super::fixed::multiply_by_quantized_multiplier(
-                        acc,
-                        lin.requant.get(2 * ch),
-                        lin.requant.get(2 * ch + 1),
-                    );
-                    set(
-                        dst,
-                        r * h + c,
-                        y.saturating_add(a.zero_point).clamp(-128, 127) as i8,
-                    );
-                }
+/// The int32 accumulators `bias[c] + Σ_k x[r][k] w[c][k]` of an int8-weight linear layer for
+/// `rows` rows of activation codes (`input` is `rows × in_features`, row-major) and the
+/// channels in `channels` (clipped to `out_features`), handed to `sink(row, channel, acc)`.
+///
+/// Portable reference with the signature of the DSP kernel
+/// [`LinearQ::for_each_acc_i16`](super::kernels::LinearQ); wrapping adds keep it total, and the
+/// loader has proven that no wrap happens on a validated model ([`acc_fits_i32`]).
+pub fn for_each_acc_i16(
+    lin: &LinearQ<'_>,
+    input: &[i16],
+    rows: usize,
+    channels: Range<usize>,
+    mut sink: impl FnMut(usize, usize, i32),
+) {
+    let k = lin.in_features;
+    let end = channels.end.min(lin.out_features);
+    for r in 0..rows {
+        let Some(x) = input.get(r * k..r * k + k) else {
+            return;
+        };
+        for c in channels.start..end {
+            let w = lin.weights.window(c * k, k);
+            let mut acc = lin.bias.get(c);
+            for (a, b) in x.iter().zip(w) {
+                acc = acc.wrapping_add(i32::from(*a) * i32::from(*b as i8));
             }
+            sink(r, c, acc);
         }
     }
+}
+
+/// in_proj: one int8-weight linear with three output points (query, key, value) written to
+/// three buffers; queries only for the first `q_rows` rows, keys and values for all `rows`.
+/// When every row needs its query, one kernel call covers all `3H` channels.
+fn in_proj(
+    lin: &LinearQ<'_>,
+    x: &[i16],
+    (q_rows, rows): (usize, usize),
+    h: usize,
+    [q, k, v]: [&mut [i16]; 3],
+    acts: [ActQuant; 3],
+) {
+    let mut sink = |r: usize, c: usize, acc: i32| {
+        let part = c / h.max(1);
+        let y = super::fixed::multiply_by_quantized_multiplier(
+            acc,
+            lin.requant.get(2 * c),
+            lin.requant.get(2 * c + 1),
+        );
+        let (dst, a) = match part {
+            0 => (&mut *q, acts[0]),
+            1 => (&mut *k, acts[1]),
+            _ => (&mut *v, acts[2]),
+        };
+        set(dst, r * h + (c - part * h), store(y, a, false));
+    };
+    if q_rows == rows {
+        for_each_acc_i16(lin, x, rows, 0..3 * h, &mut sink);
+    } else {
+        for_each_acc_i16(lin, x, q_rows, 0..h, &mut sink);
+        for_each_acc_i16(lin, x, rows, h..3 * h, &mut sink);
+    }
+}
+
+/// `rows` rows of one int8-weight linear layer, channels `channels`, requantized to the
+/// activation point `a` (fused ReLU when `relu`) into `out` (row stride `out.1`, channel
+/// `channels.start` at column 0).
+fn linear_rows(
+    lin: &LinearQ<'_>,
+    input: &[i16],
+    rows: usize,
+    channels: Range<usize>,
+    (out, stride): (&mut [i16], usize),
+    a: ActQuant,
+    relu: bool,
+) {
+    let c0 = channels.start;
+    for_each_acc_i16(lin, input, rows, channels, |r, c, acc| {
+        let y = super::fixed::multiply_by_quantized_multiplier(
+            acc,
+            lin.requant.get(2 * c),
+            lin.requant.get(2 * c + 1),
+        );
+        set(out, r * stride + (c - c0), store(y, a, relu));
+    });
+}
+
+/// A requantized value plus the point's zero point, clamped to its code range (and from below
+/// to the zero point after a ReLU).
+#[inline]
+fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
+    let lo = if relu { a.zero_point } else { a.qmin() };
+    y.saturating_add(a.zero_point).clamp(lo, a.qmax()) as i16
 }
 
 /// Attention probabilities of one query row as Q15 integers: `probs[j] = round(p_j × 2^15)` for
@@ -1042,12 +1273,12 @@ fn attention_probs(
 }
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
-/// next residual) and quantized to `out_i8` (the next matmul's input).
+/// next residual) and quantized to the output point (the next matmul's input codes).
 fn layer_norm_rows<const R: usize, const H: usize>(
     residual: &[[f32; H]; R],
-    b: (&[i8], ActQuant),
+    b: (&[i16], ActQuant),
     (gain, bias): (LeF32s<'_>, LeF32s<'_>),
-    out: (&mut [[f32; H]; R], &mut [i8], ActQuant),
+    out: (&mut [[f32; H]; R], &mut [i16], ActQuant),
     rows: usize,
     h: usize,
     tmp: &mut [f32; H],
@@ -1056,7 +1287,7 @@ fn layer_norm_rows<const R: usize, const H: usize>(
     for r in 0..rows {
         let mut mean = 0f32;
         for (c, t) in tmp.iter_mut().enumerate().take(h) {
-            *t = res_at(residual, r, c) + b.1.dequantize(at(b.0, r * h + c));
+            *t = res_at(residual, r, c) + b.1.dequantize(i32::from(at(b.0, r * h + c)));
             mean += *t;
         }
         mean /= h as f32;
@@ -1073,7 +1304,7 @@ fn layer_norm_rows<const R: usize, const H: usize>(
             if let Some(slot) = row.get_mut(c) {
                 *slot = y;
             }
-            set(out, r * h + c, a_out.quantize(y));
+            set(out, r * h + c, a_out.quantize(y) as i16);
         }
     }
 }
@@ -1087,10 +1318,15 @@ fn res_at<const R: usize, const H: usize>(res: &[[f32; H]; R], r: usize, c: usiz
 }
 
 fn act_at(acts: LeF32s<'_>, p: ActPoint) -> ActQuant {
-    let i = p.index();
+    let i = ACT_COLS * p.index();
     ActQuant {
-        scale: acts.get(2 * i),
-        zero_point: acts.get(2 * i + 1) as i32,
+        scale: acts.get(i),
+        zero_point: acts.get(i + 1) as i32,
+        bits: if acts.get(i + 2) == f32::from(BITS_16) {
+            BITS_16
+        } else {
+            BITS_8
+        },
     }
 }
 
@@ -1105,17 +1341,17 @@ fn row_mask(rows: usize) -> u64 {
 
 /// `buf[start..start + len]`, empty when out of range.
 #[inline]
-fn window(buf: &[i8], start: usize, len: usize) -> &[i8] {
+fn window(buf: &[i16], start: usize, len: usize) -> &[i16] {
     buf.get(start..start.saturating_add(len)).unwrap_or(&[])
 }
 
 #[inline]
-fn at(buf: &[i8], i: usize) -> i8 {
+fn at(buf: &[i16], i: usize) -> i16 {
     buf.get(i).copied().unwrap_or(0)
 }
 
 #[inline]
-fn set(buf: &mut [i8], i: usize, v: i8) {
+fn set(buf: &mut [i16], i: usize, v: i16) {
     if let Some(slot) = buf.get_mut(i) {
         *slot = v;
     }
@@ -1142,25 +1378,26 @@ pub enum ScratchShortfall {
     },
 }
 
-/// Caller-owned buffers of one int8 step, sized by const generics: `R` rows, `H` hidden, `F`
-/// FFN width (also `>= feat_dim`: the quantized input row is staged in the FFN buffer).
-/// `size_of` is `⌈5·R·H + F⌉₄ + 4·H` bytes ([`Int8Scratch::SIZE_BYTES`]; R = 16, H = 32,
-/// F = 64: 2 752 bytes).
+/// Caller-owned buffers of one int8-weight step, sized by const generics: `R` rows, `H` hidden,
+/// `F` FFN width (also `>= feat_dim`: the quantized input row is staged in the FFN buffer, which
+/// holds two rows so the FFN runs two rows per kernel call). Activation codes are `i16` (16-bit
+/// points, and 8-bit points widened). `size_of` is `2·(5·R·H + 2·F) + 4·H` bytes
+/// ([`Int8Scratch::SIZE_BYTES`]; R = 16, H = 32, F = 64: 5 504 bytes).
 #[derive(Clone, Debug)]
 pub struct Int8Scratch<const R: usize, const H: usize, const F: usize> {
-    x: [[i8; H]; R],
-    q: [[i8; H]; R],
-    k: [[i8; H]; R],
-    v: [[i8; H]; R],
-    ctx: [[i8; H]; R],
-    ffn: [i8; F],
+    x: [[i16; H]; R],
+    q: [[i16; H]; R],
+    k: [[i16; H]; R],
+    v: [[i16; H]; R],
+    ctx: [[i16; H]; R],
+    ffn: [[i16; F]; 2],
     row_f32: [f32; H],
 }
 
 impl<const R: usize, const H: usize, const F: usize> Int8Scratch<R, H, F> {
-    /// `size_of::<Self>()`: `⌈5·R·H + F⌉₄ + 4·H` bytes (the i8 buffers rounded up to the f32
-    /// row's alignment).
-    pub const SIZE_BYTES: usize = (5 * R * H + F).div_ceil(4) * 4 + 4 * H;
+    /// `size_of::<Self>()`: `⌈2·(5·R·H + 2·F)⌉₄ + 4·H` bytes (the i16 buffers rounded up to the
+    /// f32 row's alignment).
+    pub const SIZE_BYTES: usize = (2 * (5 * R * H + 2 * F)).div_ceil(4) * 4 + 4 * H;
 
     /// Zeroed buffers.
     pub const fn new() -> Self {
@@ -1170,7 +1407,7 @@ impl<const R: usize, const H: usize, const F: usize> Int8Scratch<R, H, F> {
             k: [[0; H]; R],
             v: [[0; H]; R],
             ctx: [[0; H]; R],
-            ffn: [0; F],
+            ffn: [[0; F]; 2],
             row_f32: [0.0; H],
         }
     }

@@ -7,8 +7,9 @@ use std::process::ExitCode;
 
 use agtrl_core::model::Model;
 use agtrl_export::calib::{Sample, parse_samples, synthetic};
+use agtrl_export::quantize::{ActBits, QuantOptions, Rounding};
 use agtrl_export::state_dict::StateDict;
-use agtrl_export::{Format, Runner, compare, export, inspect, run};
+use agtrl_export::{Format, Runner, compare, export, export_with, inspect, run};
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, Subcommand};
 
@@ -28,6 +29,34 @@ struct Cli {
     command: Command,
 }
 
+/// int8-weight export choices (format v2).
+#[derive(clap::Args, Clone, Debug)]
+struct QuantArgs {
+    /// Width of every activation point: 16 (TFLite 16x8, symmetric, the default) or 8 (affine).
+    #[arg(long, default_value_t = 16, value_parser = parse_bits)]
+    act_bits: u8,
+    /// Weight rounding: gptq (error-compensating, the default) or nearest.
+    #[arg(long, value_enum, default_value_t = Rounding::Gptq)]
+    rounding: Rounding,
+}
+
+fn parse_bits(s: &str) -> Result<u8, String> {
+    match s {
+        "8" => Ok(8),
+        "16" => Ok(16),
+        _ => Err(format!("activation width must be 8 or 16, not {s:?}")),
+    }
+}
+
+impl QuantArgs {
+    fn options(&self) -> QuantOptions {
+        QuantOptions {
+            act_bits: ActBits::All(self.act_bits),
+            rounding: self.rounding,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Convert a PyTorch state_dict saved by agtrl_reference.save_safetensors.
@@ -43,6 +72,8 @@ enum Command {
         /// Output weight file.
         #[arg(short = 'o', long = "out")]
         out: PathBuf,
+        #[command(flatten)]
+        quant: QuantArgs,
     },
     /// Export the final model of an agtrl-train run folder.
     Export {
@@ -58,6 +89,8 @@ enum Command {
         /// Output weight file.
         #[arg(short = 'o', long = "out")]
         out: PathBuf,
+        #[command(flatten)]
+        quant: QuantArgs,
     },
     /// Show config, format, tensors, sizes, checksum and quantization summary of a weight file.
     Inspect {
@@ -109,15 +142,17 @@ fn dispatch(command: Command) -> Result<()> {
             format,
             calib,
             out,
+            quant,
         } => {
             let sd = StateDict::from_file(&file).with_context(|| format!("{}", file.display()))?;
-            write_export(&sd, format, calib.as_deref(), None, &out)
+            write_export(&sd, format, calib.as_deref(), None, &out, &quant.options())
         }
         Command::Export {
             run: dir,
             format,
             calib,
             out,
+            quant,
         } => {
             let r = run::open(&dir).with_context(|| format!("{}", dir.display()))?;
             write_export(
@@ -126,6 +161,7 @@ fn dispatch(command: Command) -> Result<()> {
                 calib.as_deref(),
                 r.calib.as_deref(),
                 &out,
+                &quant.options(),
             )
         }
         Command::Inspect { model, json } => {
@@ -252,9 +288,10 @@ fn write_export(
     calib: Option<&Path>,
     run_calib: Option<&Path>,
     out: &Path,
+    opts: &QuantOptions,
 ) -> Result<()> {
     let (samples, source) = calibration(sd, format, calib, run_calib)?;
-    let exported = export(sd, format, &samples)?;
+    let exported = export_with(sd, format, &samples, opts)?;
     write_atomic(out, &exported.bytes)?;
     let crc = Model::from_bytes(&exported.bytes)
         .map(|m| m.container().checksum())
@@ -290,6 +327,8 @@ fn write_export(
         );
         let sidecar = serde_json::json!({
             "calibration": source,
+            "act_bits": opts.bits_label(),
+            "rounding": opts.rounding,
             "tensors": exported.errors,
             "activations": exported.activations,
             "accuracy": acc,
