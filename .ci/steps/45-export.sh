@@ -12,10 +12,20 @@ bin=${CARGO_TARGET_DIR:-target}/release/agtrl-export
 "$bin" import-safetensors "$fx/tiny.safetensors" --format int8 --calib "$fx/tiny_io.json" -o "$tmp/m.agtrl"
 cmp "$tmp/m.agtrl" "$fx/tiny.int8.agtrl"
 "$bin" inspect "$tmp/m.agtrl"
+# The independent Python reader (written from FORMAT.md) must read both pinned files, and
+# refuse a format-1 file with the re-export hint.
+command -v python3 >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 >/dev/null; } \
+    || { echo "45-export: python3 is needed for agtrl-core/fixtures/read_agtrl.py" >&2; exit 1; }
+python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.int8.agtrl" | grep -q '^activations (bits, scale, zero point)'
+python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.f32.agtrl" | grep -q '^version 2, precision f32'
+if python3 agtrl-core/fixtures/read_agtrl.py agtrl-core/fuzz/seeds/loader/v1_tiny.int8.agtrl 2> "$tmp/v1.txt"; then
+    echo "the Python reader accepted a format-1 file" >&2; exit 1
+fi
+grep -q 're-export' "$tmp/v1.txt"
 "$bin" infer "$tmp/m.agtrl" --input "$fx/tiny_io.json" > "$tmp/out.json"
 "$bin" embed "$tmp/m.agtrl" -o "$tmp/model.rs"
 grep -q 'align(16)' "$tmp/model.rs"
-# A corrupted file (its stored CRC zeroed: byte 20 is 0x85) must fail with a message.
+# A corrupted file (its stored CRC's first byte zeroed: it is 0xb7) must fail with a message.
 cp "$tmp/m.agtrl" "$tmp/bad.agtrl"
 printf '\x00' | dd of="$tmp/bad.agtrl" bs=1 seek=20 conv=notrunc status=none
 if "$bin" inspect "$tmp/bad.agtrl" 2> "$tmp/err.txt"; then
