@@ -21,8 +21,9 @@ pub struct TensorInfo {
     pub shape: Vec<u32>,
     /// Data bytes.
     pub bytes: usize,
-    /// For an int8 weight: the largest per-channel scale / 2, the worst-case rounding error of
-    /// any weight (`|w − q·s| ≤ s/2`).
+    /// For an int8 (or int16 embedding) weight: the largest per-channel scale / 2, half the
+    /// coarsest grid step — the rounding bound `|w − q·s| ≤ s/2` of round-to-nearest (GPTQ
+    /// rounding may exceed it per weight; the export log has the measured maximum).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_rounding_error: Option<f32>,
 }
@@ -137,7 +138,7 @@ pub fn render(r: &Report) -> String {
             t.bytes
         );
         if let Some(e) = t.max_rounding_error {
-            let _ = write!(s, "  |w - q*s| <= {e:.3e}");
+            let _ = write!(s, "  grid step/2 {e:.3e}");
         }
         let _ = writeln!(s);
     }

@@ -127,7 +127,8 @@ fn import_inspect_infer_embed_happy_path() {
         "int8",
         "checksum",
         "embed.weight.requant",
-        "|w - q*s| <=",
+        "grid step/2",
+        "activations (bits, scale, zero point)",
         "measured at export",
     ] {
         assert!(text.contains(needle), "inspect lacks {needle}: {text}");
