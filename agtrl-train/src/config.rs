@@ -95,8 +95,8 @@ impl ViewConfig {
     }
 }
 
-/// PPO/GAE hyperparameters (defaults tuned on Spread N = 3 on a 2-core machine; see the
-/// crate docs for the measurements).
+/// PPO/GAE hyperparameters (defaults tuned on Spread N = 3 on a 2-core machine; the
+/// sweeps and the 3-seed measurement are in agtrl-train's README, "Learning results").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PpoConfig {
     /// Adam learning rate.
