@@ -90,7 +90,7 @@ impl From<MultiplierError> for QuantError {
 
 /// Largest magnitude a 64-bit bias (the embedding's) may have: with `|x|, |w| <= 2^15` and at
 /// most 1024 input features the accumulator stays below `2^47`, TFLite's bound for
-/// [`multiply_by_quantized_multiplier_64`](fixed::multiply_by_quantized_multiplier_64).
+/// [`multiply_by_quantized_multiplier_64`].
 pub const BIAS64_LIMIT: i64 = 1 << 46;
 
 /// `true` when an int32 accumulator `bias + Σ_k x_k w_k` cannot overflow for any input codes
