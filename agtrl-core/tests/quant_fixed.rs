@@ -163,3 +163,46 @@ proptest! {
         prop_assert!((m.to_f64() - real).abs() <= real * 2f64.powi(-30));
     }
 }
+
+/// TFLite's int64 `MultiplyByQuantizedMultiplier` (the embedding's requantization), worked by
+/// hand: `r = (m + 2^15) >> 16`, then `(x·r + 2^(14−s)) >> (15−s)` (floor shift).
+#[test]
+fn mbqm64_table() {
+    use agtrl_core::quant::multiply_by_quantized_multiplier_64 as m64;
+    let half = 1 << 30; // 0.5 in Q0.31 -> reduced 2^14
+    // x · 0.5 · 2^0: 1000 -> 500; 3 -> 1.5 rounds half up to 2; -3 -> -1.5 rounds up to -1.
+    assert_eq!(m64(1000, half, 0), 500);
+    assert_eq!(m64(3, half, 0), 2);
+    assert_eq!(m64(-3, half, 0), -1);
+    // A right shift of 10 on top: 2^20 · 0.5 / 2^10 = 512.
+    assert_eq!(m64(1 << 20, half, -10), 512);
+    // Values beyond int32 in, scaled down into range: 2^40 · 0.5 · 2^-20 = 2^19.
+    assert_eq!(m64(1i64 << 40, half, -20), 1 << 19);
+    // The 16-bit rounding of the multiplier: m = 0x7FFF_0000 and above become 0x7FFF (not
+    // 0x8000, which would overflow the 16 bits), so x · (1 − 2^-15): 2^16 -> 65534.
+    assert_eq!(m64(1 << 16, i32::MAX, 0), 65534);
+    assert_eq!(m64(1 << 16, 0x7FFE_FFFF, 0), 65534);
+    assert_eq!(m64(1 << 16, 0x7FFE_7FFF, 0), 65532);
+    // Saturation to int32, and the clamps that keep it total.
+    assert_eq!(m64(1i64 << 46, i32::MAX, 7), i32::MAX);
+    assert_eq!(m64(-(1i64 << 46), i32::MAX, 7), i32::MIN);
+    assert_eq!(m64(1000, -5, 0), 0, "negative multipliers act as 0");
+}
+
+proptest! {
+    /// Against the real product: within 1 + |x · M| · 2^-15 (the multiplier keeps 16 bits).
+    #[test]
+    fn mbqm64_matches_the_real_product(
+        x in -(1i64 << 40)..(1i64 << 40),
+        log2_real in -30.0f64..7.0,
+    ) {
+        let real = 2f64.powf(log2_real);
+        let q = quantize_multiplier(real).unwrap();
+        // Scale x so the product fits int32 (the exporter's scales guarantee this in use).
+        let x = (x as f64 * (1e9 / (x.unsigned_abs().max(1) as f64 * real)).min(1.0)) as i64;
+        let got = f64::from(q.apply_64(x));
+        let want = x as f64 * q.to_f64();
+        let tol = 1.0 + want.abs() * 2f64.powi(-15);
+        prop_assert!((got - want).abs() <= tol, "x={x} real={real} got={got} want={want}");
+    }
+}
