@@ -406,6 +406,29 @@ impl<'a> LeF32<'a> {
     pub const fn as_bytes(&self) -> &'a [u8] {
         self.bytes
     }
+
+    /// The values as a native `&[f32]`, zero-copy, when the bytes are 4-byte aligned on a
+    /// little-endian target (a validated model's tensors are 16-byte aligned within the file,
+    /// so a file placed at a 16-byte-aligned address qualifies); `None` otherwise, and then
+    /// the byte path ([`LeF32::get`], [`LeF32::iter`]) reads the same values.
+    #[inline]
+    pub fn as_f32s(&self) -> Option<&'a [f32]> {
+        #[cfg(target_endian = "little")]
+        {
+            bytemuck::try_cast_slice(self.bytes).ok()
+        }
+        #[cfg(not(target_endian = "little"))]
+        {
+            None
+        }
+    }
+
+    /// Value `i`, or `0.0` past the end (for kernels whose indices a validated model keeps in
+    /// range).
+    #[inline]
+    pub fn at(&self, i: usize) -> f32 {
+        self.get(i).unwrap_or(0.0)
+    }
 }
 
 // ---------------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
 //! f32 slice kernels of the forward pass. Weights come as [`LeF32`] views over the weight
-//! file (little-endian bytes, any alignment); activations are plain `f32` slices.
+//! file (little-endian bytes, any alignment; read as native `&[f32]` when 4-byte aligned);
+//! activations are plain `f32` slices.
 //!
 //! The kernels never panic: where lengths disagree they work on the common prefix (`zip`
 //! semantics). [`crate::model::Model::from_bytes`] has checked every weight shape and
@@ -12,10 +13,39 @@ use crate::format::LeF32;
 pub const LAYER_NORM_EPS: f32 = 1e-5;
 
 /// Dot product of a weight row and `x`, four partial sums for instruction-level parallelism.
+/// Reads the weights as a native `&[f32]` when they are aligned ([`LeF32::as_f32s`]), else
+/// byte by byte; both paths compute the same sums in the same order, so the result is the
+/// same bits either way.
 #[inline]
 pub fn dot(w: LeF32<'_>, x: &[f32]) -> f32 {
+    match w.as_f32s() {
+        Some(w) => dot_f32(w, x),
+        None => dot_bytes(w.as_bytes(), x),
+    }
+}
+
+/// [`dot`] over native f32 weights: `((a0 + a1) + (a2 + a3)) + tail`, where `a_j` sums the
+/// products of lane `j` of every full chunk of four and `tail` the remaining products.
+#[inline]
+pub fn dot_f32(w: &[f32], x: &[f32]) -> f32 {
+    let (wq, wt) = w.as_chunks::<4>();
+    let (xq, xt) = x.as_chunks::<4>();
     let mut acc = [0.0f32; 4];
-    let bytes = w.as_bytes();
+    for (wc, xc) in wq.iter().zip(xq) {
+        for ((a, wv), xv) in acc.iter_mut().zip(wc).zip(xc) {
+            *a += wv * xv;
+        }
+    }
+    let mut tail = 0.0f32;
+    for (wv, xv) in wt.iter().zip(xt) {
+        tail += wv * xv;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// [`dot`] over little-endian weight bytes (any alignment).
+fn dot_bytes(bytes: &[u8], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 4];
     let mut wq = bytes.chunks_exact(16);
     let mut xq = x.chunks_exact(4);
     for (wc, xc) in (&mut wq).zip(&mut xq) {
@@ -33,6 +63,12 @@ pub fn dot(w: LeF32<'_>, x: &[f32]) -> f32 {
 /// `out[o] = bias[o] + Σ_i w[o, i] · x[i]`: a PyTorch `Linear` on one row, with `w` row-major
 /// `[out.len(), x.len()]` (PyTorch's `[out, in]`).
 pub fn linear(x: &[f32], w: LeF32<'_>, bias: LeF32<'_>, out: &mut [f32]) {
+    if let (Some(wf), Some(bf), false) = (w.as_f32s(), bias.as_f32s(), x.is_empty()) {
+        for ((o, row), b) in out.iter_mut().zip(wf.chunks_exact(x.len())).zip(bf) {
+            *o = b + dot_f32(row, x);
+        }
+        return;
+    }
     for ((o, row), b) in out.iter_mut().zip(w.rows(x.len())).zip(bias.iter()) {
         *o = b + dot(row, x);
     }

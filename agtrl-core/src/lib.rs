@@ -4,7 +4,8 @@
 //! transformer layers with masked multi-head attention, a ReLU FFN, a Q head on the agent's own
 //! row, softmax policy over the available actions), exactly as the PyTorch reference
 //! `shared/reference/agtrl_reference.py` defines it, plus the communication graph and
-//! observation builder that feed it. No heap, no `alloc`, no `unsafe`, no panics on any input:
+//! observation builder that feed it. No heap, no `alloc`, no `unsafe` (except
+//! [`quant::dsp`]'s register-only DSP instructions), no panics on any input:
 //! weights are a validated zero-copy view over bytes (they can stay in flash), activations
 //! live in a caller-owned [`scratch::Scratch`] sized by const generics.
 //!
@@ -68,7 +69,8 @@
 //! * [`graph`], [`obs`], [`rng`]: communication graph, observation matrix, PRNG.
 //! * [`quant`]: the int8 path (same loader and step API; the file's precision tag selects it).
 #![no_std]
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: quant::dsp alone allows it (register-only Armv7E-M asm).
+#![deny(unsafe_code)]
 #![deny(missing_docs)]
 #![cfg_attr(
     not(test),

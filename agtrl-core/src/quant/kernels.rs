@@ -4,7 +4,21 @@
 //! Weights and the per-channel integer parameters are read straight from the model bytes
 //! ([`I8s`], [`LeI32s`]): no alignment is required of the buffer and nothing is copied, so a
 //! model can stay in flash.
+//!
+//! # How the MACs run
+//! Weights are `[out][in]` int8 and shared by every row, so [`LinearQ::for_each_acc`] computes
+//! **2-row × 2-channel tiles**: each step of the inner loop loads one 32-bit word (four int8
+//! values) of two input rows and of two weight rows and feeds all four pairings, so every
+//! loaded word serves two dot products. On Armv7E-M (`cfg(agtrl_dsp)`) a word is split into
+//! two int16 pairs with `SXTB16` / `SXTB16 ROR 8` and multiplied with `SMLAD`, two MACs per
+//! instruction ([`super::dsp`]); elsewhere the same code runs the portable equivalents. The
+//! int32 results are exactly the scalar `Σ x·w` (wrapping), in any order, so every target
+//! agrees bit for bit. [`LinearQ::for_each_acc_i16`] does the same for int16 activations
+//! (TFLite 16x8): two `LDR`s of activation pairs, one weight word, `SMLAD` ×2.
 
+use core::ops::Range;
+
+use super::dsp::{pack_hi, pack_lo, smlad, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
 /// A borrowed run of int8 values stored as raw bytes (two's complement).
@@ -112,6 +126,148 @@ pub struct LinearQ<'a> {
     pub requant: LeI32s<'a>,
 }
 
+/// One weight word split into its even and odd int16 lanes (`SXTB16`, `SXTB16 ROR 8`).
+#[derive(Clone, Copy)]
+struct Split(u32, u32);
+
+#[inline(always)]
+fn split(w: &[u8; 4]) -> Split {
+    let w = u32::from_le_bytes(*w);
+    Split(sxtb16(w), sxtb16_ror8(w))
+}
+
+/// Four int8 products of an activation word with a split weight word, added to `acc`.
+#[inline(always)]
+fn mac4(x: Split, w: Split, acc: i32) -> i32 {
+    smlad(x.1, w.1, smlad(x.0, w.0, acc))
+}
+
+/// The weight word as the natural-order int16 pairs `(w0, w1)`, `(w2, w3)` (for int16
+/// activations, which come in natural order).
+#[inline(always)]
+fn split_natural(w: &[u8; 4]) -> Split {
+    let Split(e, o) = split(w);
+    Split(pack_lo(e, o), pack_hi(e, o))
+}
+
+/// Two int16 activations as one word (low lane first), the `LDR` of a `[i16; 2]`.
+#[inline(always)]
+fn pair16(x: &[i16]) -> u32 {
+    match x {
+        [a, b, ..] => u32::from(*a as u16) | u32::from(*b as u16) << 16,
+        [a] => u32::from(*a as u16),
+        [] => 0,
+    }
+}
+
+/// Scalar tail: `Σ x[i] w[i]` over the common prefix.
+#[inline(always)]
+fn tail_dot<X: Copy + Into<i32>>(x: &[X], w: &[u8], acc: i32) -> i32 {
+    x.iter().zip(w).fold(acc, |a, (x, w)| {
+        a.wrapping_add((*x).into() * i32::from(*w as i8))
+    })
+}
+
+/// How one activation type feeds `SMLAD`: an activation chunk of four values and a weight word
+/// become two matching pairs of int16 lanes.
+trait Lanes: Copy + Into<i32> {
+    /// The activation chunk as two lane pairs.
+    fn x(c: &[Self; 4]) -> Split;
+    /// The weight word as two lane pairs in the same order as [`Lanes::x`].
+    fn w(c: &[u8; 4]) -> Split;
+}
+
+impl Lanes for i8 {
+    /// Even lanes `(x0, x2)`, odd lanes `(x1, x3)`, like the weights.
+    #[inline(always)]
+    fn x(c: &[i8; 4]) -> Split {
+        split(&c.map(|v| v as u8))
+    }
+    #[inline(always)]
+    fn w(c: &[u8; 4]) -> Split {
+        split(c)
+    }
+}
+
+impl Lanes for i16 {
+    /// Natural pairs `(x0, x1)`, `(x2, x3)`: two plain word loads; the weights are repacked.
+    #[inline(always)]
+    fn x(c: &[i16; 4]) -> Split {
+        let [a, b, d, e] = *c;
+        Split(pair16(&[a, b]), pair16(&[d, e]))
+    }
+    #[inline(always)]
+    fn w(c: &[u8; 4]) -> Split {
+        split_natural(c)
+    }
+}
+
+/// The 4-element chunks of `v` (its first `k` values) and the scalar remainder.
+#[inline(always)]
+fn chunks<T>(v: &[T], k: usize) -> (&[[T; 4]], &[T]) {
+    v.get(..k).unwrap_or(v).as_chunks::<4>()
+}
+
+/// A 2-row × 2-channel tile of dot products of length `k`, added to `acc`
+/// (`[[r0·w0, r0·w1], [r1·w0, r1·w1]]`).
+#[inline(always)]
+fn tile22<T: Lanes>(x: [&[T]; 2], w: [&[u8]; 2], k: usize, acc: &mut [[i32; 2]; 2]) {
+    let ((x0, x0t), (x1, x1t)) = (chunks(x[0], k), chunks(x[1], k));
+    let ((w0, w0t), (w1, w1t)) = (chunks(w[0], k), chunks(w[1], k));
+    let [[mut a00, mut a01], [mut a10, mut a11]] = *acc;
+    for (((x0, x1), w0), w1) in x0.iter().zip(x1).zip(w0).zip(w1) {
+        let (x0, x1, w0, w1) = (T::x(x0), T::x(x1), T::w(w0), T::w(w1));
+        a00 = mac4(x0, w0, a00);
+        a01 = mac4(x0, w1, a01);
+        a10 = mac4(x1, w0, a10);
+        a11 = mac4(x1, w1, a11);
+    }
+    *acc = [
+        [tail_dot(x0t, w0t, a00), tail_dot(x0t, w1t, a01)],
+        [tail_dot(x1t, w0t, a10), tail_dot(x1t, w1t, a11)],
+    ];
+}
+
+/// A 1-row × 2-channel tile.
+#[inline(always)]
+fn tile12<T: Lanes>(x: [&[T]; 1], w: [&[u8]; 2], k: usize, acc: &mut [[i32; 2]; 1]) {
+    let (x0, x0t) = chunks(x[0], k);
+    let ((w0, w0t), (w1, w1t)) = (chunks(w[0], k), chunks(w[1], k));
+    let [[mut a00, mut a01]] = *acc;
+    for ((x0, w0), w1) in x0.iter().zip(w0).zip(w1) {
+        let (x0, w0, w1) = (T::x(x0), T::w(w0), T::w(w1));
+        a00 = mac4(x0, w0, a00);
+        a01 = mac4(x0, w1, a01);
+    }
+    *acc = [[tail_dot(x0t, w0t, a00), tail_dot(x0t, w1t, a01)]];
+}
+
+/// A 2-row × 1-channel tile.
+#[inline(always)]
+fn tile21<T: Lanes>(x: [&[T]; 2], w: [&[u8]; 1], k: usize, acc: &mut [[i32; 1]; 2]) {
+    let ((x0, x0t), (x1, x1t)) = (chunks(x[0], k), chunks(x[1], k));
+    let (w0, w0t) = chunks(w[0], k);
+    let [[mut a00], [mut a10]] = *acc;
+    for ((x0, x1), w0) in x0.iter().zip(x1).zip(w0) {
+        let (x0, x1, w0) = (T::x(x0), T::x(x1), T::w(w0));
+        a00 = mac4(x0, w0, a00);
+        a10 = mac4(x1, w0, a10);
+    }
+    *acc = [[tail_dot(x0t, w0t, a00)], [tail_dot(x1t, w0t, a10)]];
+}
+
+/// A 1-row × 1-channel dot product.
+#[inline(always)]
+fn tile11<T: Lanes>(x: [&[T]; 1], w: [&[u8]; 1], k: usize, acc: &mut [[i32; 1]; 1]) {
+    let (x0, x0t) = chunks(x[0], k);
+    let (w0, w0t) = chunks(w[0], k);
+    let mut a = acc[0][0];
+    for (x0, w0) in x0.iter().zip(w0) {
+        a = mac4(T::x(x0), T::w(w0), a);
+    }
+    acc[0][0] = tail_dot(x0t, w0t, a);
+}
+
 impl LinearQ<'_> {
     /// The int32 accumulator of output channel `c` for one input row: `bias[c] + Σ_k x[k] w[c][k]`.
     ///
@@ -122,11 +278,122 @@ impl LinearQ<'_> {
     pub fn accumulate(&self, x: &[i8], c: usize) -> i32 {
         let k = self.in_features;
         let row = self.weights.window(c.wrapping_mul(k), k);
-        let mut acc = self.bias.get(c);
-        for (xi, wi) in x.iter().zip(row) {
-            acc = acc.wrapping_add(i32::from(*xi) * i32::from(*wi as i8));
+        let k = k.min(x.len()).min(row.len());
+        let mut acc = [[self.bias.get(c)]];
+        tile11::<i8>([x], [row], k, &mut acc);
+        acc[0][0]
+    }
+
+    /// [`LinearQ::accumulate`] for an int16 activation row.
+    #[inline]
+    pub fn accumulate_i16(&self, x: &[i16], c: usize) -> i32 {
+        let k = self.in_features;
+        let row = self.weights.window(c.wrapping_mul(k), k);
+        let k = k.min(x.len()).min(row.len());
+        let mut acc = [[self.bias.get(c)]];
+        tile11::<i16>([x], [row], k, &mut acc);
+        acc[0][0]
+    }
+
+    /// Calls `sink(row, channel, acc)` with [`LinearQ::accumulate`]`(row r, channel)` for every
+    /// row `r < rows` (of `input`, `rows × in_features` int8, row-major) and every channel in
+    /// `channels` (clipped to `out_features`), computed in 2 × 2 tiles. The call order is
+    /// unspecified (tile by tile); each `(row, channel)` is visited exactly once.
+    ///
+    /// Processes `min(rows, input.len() / in_features)` rows.
+    #[inline]
+    pub fn for_each_acc(
+        &self,
+        input: &[i8],
+        rows: usize,
+        channels: Range<usize>,
+        sink: impl FnMut(usize, usize, i32),
+    ) {
+        self.tiles(input, rows, channels, sink);
+    }
+
+    /// [`LinearQ::for_each_acc`] for int16 activations (`rows × in_features` i16).
+    #[inline]
+    pub fn for_each_acc_i16(
+        &self,
+        input: &[i16],
+        rows: usize,
+        channels: Range<usize>,
+        sink: impl FnMut(usize, usize, i32),
+    ) {
+        self.tiles(input, rows, channels, sink);
+    }
+
+    /// The tile walk shared by the int8 and int16 paths: channel pairs outside, row pairs
+    /// inside; odd leftovers run as 1-row / 1-channel tiles.
+    #[inline(always)]
+    fn tiles<T: Lanes>(
+        &self,
+        input: &[T],
+        rows: usize,
+        channels: Range<usize>,
+        mut sink: impl FnMut(usize, usize, i32),
+    ) {
+        let k = self.in_features;
+        let rows = rows.min(input.len().checked_div(k).unwrap_or(rows));
+        let row = |r: usize| input.get(r * k..r * k + k).unwrap_or(&[]);
+        let wrow = |c: usize| self.weights.window(c * k, k);
+        let end = channels.end.min(self.out_features);
+        let mut c = channels.start;
+        while c < end {
+            let (b0, w0) = (self.bias.get(c), wrow(c));
+            if c + 1 < end {
+                let (b1, w1) = (self.bias.get(c + 1), wrow(c + 1));
+                let mut r = 0;
+                while r + 1 < rows {
+                    let mut acc = [[b0, b1], [b0, b1]];
+                    tile22([row(r), row(r + 1)], [w0, w1], k, &mut acc);
+                    let [[a00, a01], [a10, a11]] = acc;
+                    sink(r, c, a00);
+                    sink(r, c + 1, a01);
+                    sink(r + 1, c, a10);
+                    sink(r + 1, c + 1, a11);
+                    r += 2;
+                }
+                if r < rows {
+                    let mut acc = [[b0, b1]];
+                    tile12([row(r)], [w0, w1], k, &mut acc);
+                    sink(r, c, acc[0][0]);
+                    sink(r, c + 1, acc[0][1]);
+                }
+                c += 2;
+            } else {
+                let mut r = 0;
+                while r + 1 < rows {
+                    let mut acc = [[b0], [b0]];
+                    tile21([row(r), row(r + 1)], [w0], k, &mut acc);
+                    sink(r, c, acc[0][0]);
+                    sink(r + 1, c, acc[1][0]);
+                    r += 2;
+                }
+                if r < rows {
+                    let mut acc = [[b0]];
+                    tile11([row(r)], [w0], k, &mut acc);
+                    sink(r, c, acc[0][0]);
+                }
+                c += 1;
+            }
         }
-        acc
+    }
+
+    /// Requantizes an accumulator of channel `c` to the output code: multiplier and shift,
+    /// `+ out_zp`, clamped to `[act_min, act_max]` and to int8.
+    #[inline(always)]
+    fn requantize(&self, acc: i32, c: usize, out_zp: i32, act_min: i32, act_max: i32) -> i8 {
+        let m = multiply_by_quantized_multiplier(
+            acc,
+            self.requant.get(2 * c),
+            self.requant.get(2 * c + 1),
+        );
+        m.saturating_add(out_zp)
+            .max(act_min)
+            .min(act_max)
+            .clamp(-128, 127) as i8
     }
 
     /// `rows` input rows (`rows × in_features` int8, row-major) to `rows × out_features` int8:
@@ -143,24 +410,99 @@ impl LinearQ<'_> {
         act_min: i32,
         act_max: i32,
     ) {
-        let (k, n) = (self.in_features.max(1), self.out_features.max(1));
-        for (x, y) in input
-            .chunks_exact(k)
-            .zip(out.chunks_exact_mut(n))
-            .take(rows)
-        {
-            for (c, yc) in y.iter_mut().enumerate() {
-                let acc = self.accumulate(x, c);
-                let m = multiply_by_quantized_multiplier(
-                    acc,
-                    self.requant.get(2 * c),
-                    self.requant.get(2 * c + 1),
-                );
-                *yc = m
-                    .saturating_add(out_zp)
-                    .max(act_min)
-                    .min(act_max)
-                    .clamp(-128, 127) as i8;
+        let n = self.out_features;
+        let rows = rows.min(out.len().checked_div(n).unwrap_or(0));
+        self.for_each_acc(input, rows, 0..n, |r, c, acc| {
+            if let Some(y) = out.get_mut(r * n + c) {
+                *y = self.requantize(acc, c, out_zp, act_min, act_max);
+            }
+        });
+    }
+
+    /// [`LinearQ::forward_rows`] for int16 input rows (`rows × in_features` i16), int8 out.
+    pub fn forward_rows_i16(
+        &self,
+        input: &[i16],
+        rows: usize,
+        out: &mut [i8],
+        out_zp: i32,
+        act_min: i32,
+        act_max: i32,
+    ) {
+        let n = self.out_features;
+        let rows = rows.min(out.len().checked_div(n).unwrap_or(0));
+        self.for_each_acc_i16(input, rows, 0..n, |r, c, acc| {
+            if let Some(y) = out.get_mut(r * n + c) {
+                *y = self.requantize(acc, c, out_zp, act_min, act_max);
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+
+    use super::*;
+
+    fn next(s: &mut u64) -> u32 {
+        *s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = *s;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        (z ^ (z >> 31)) as u32
+    }
+
+    /// Every (rows, in, out) shape up to odd sizes and tails: the tiled accumulators equal the
+    /// scalar `bias + Σ x·w` for int8 and int16 activations, and every (row, channel) is
+    /// visited once.
+    #[test]
+    fn tiles_equal_the_scalar_dot_product() {
+        let mut s = 1u64;
+        for rows in 1..6 {
+            for k in [1, 3, 4, 7, 8, 9, 32, 33] {
+                for n in 1..6 {
+                    let w: std::vec::Vec<u8> = (0..n * k).map(|_| next(&mut s) as u8).collect();
+                    let b: std::vec::Vec<i32> = (0..n).map(|_| next(&mut s) as i32 >> 8).collect();
+                    let bb: std::vec::Vec<u8> = b.iter().flat_map(|v| v.to_le_bytes()).collect();
+                    let lin = LinearQ {
+                        in_features: k,
+                        out_features: n,
+                        weights: I8s(&w),
+                        bias: LeI32s(&bb),
+                        requant: LeI32s(&[]),
+                    };
+                    let x8: std::vec::Vec<i8> = (0..rows * k).map(|_| next(&mut s) as i8).collect();
+                    let x16: std::vec::Vec<i16> =
+                        (0..rows * k).map(|_| next(&mut s) as i16).collect();
+                    let want = |r: usize, c: usize, x: &dyn Fn(usize) -> i32| {
+                        (0..k).fold(b[c], |a, i| {
+                            a.wrapping_add(x(r * k + i) * i32::from(w[c * k + i] as i8))
+                        })
+                    };
+                    let mut seen = std::vec![0u8; rows * n];
+                    lin.for_each_acc(&x8, rows, 0..n, |r, c, acc| {
+                        seen[r * n + c] += 1;
+                        assert_eq!(acc, want(r, c, &|i| i32::from(x8[i])), "i8 {rows}x{k}x{n}");
+                    });
+                    assert!(seen.iter().all(|v| *v == 1));
+                    let mut seen = std::vec![0u8; rows * n];
+                    lin.for_each_acc_i16(&x16, rows, 0..n, |r, c, acc| {
+                        seen[r * n + c] += 1;
+                        assert_eq!(
+                            acc,
+                            want(r, c, &|i| i32::from(x16[i])),
+                            "i16 {rows}x{k}x{n}"
+                        );
+                    });
+                    assert!(seen.iter().all(|v| *v == 1));
+                    for c in 0..n {
+                        let r0 = |i| i32::from(x8[i]);
+                        assert_eq!(lin.accumulate(&x8[..k], c), want(0, c, &r0));
+                        let r0 = |i| i32::from(x16[i]);
+                        assert_eq!(lin.accumulate_i16(&x16[..k], c), want(0, c, &r0));
+                    }
+                }
             }
         }
     }

@@ -260,6 +260,23 @@ fn run_set<const R: usize>(
     ok
 }
 
+/// The DSP wrappers of `agtrl_core::quant::dsp` (inline `SXTB16` / `SMLAD` on this target)
+/// against their portable definitions on 100 000 pseudo-random inputs; prints one line.
+fn dsp_selftest() -> bool {
+    use agtrl_core::quant::dsp::{smlad, smlad_portable, sxtb16, sxtb16_portable, sxtb16_ror8};
+    let mut rng = agtrl_core::rng::Rng::new(6);
+    let mut bad = 0u32;
+    let n = 100_000u32;
+    for _ in 0..n {
+        let (x, y, acc) = (rng.next_u32(), rng.next_u32(), rng.next_u32() as i32);
+        bad += u32::from(sxtb16(x) != sxtb16_portable(x));
+        bad += u32::from(sxtb16_ror8(x) != sxtb16_portable(x.rotate_right(8)));
+        bad += u32::from(smlad(x, y, acc) != smlad_portable(x, y, acc));
+    }
+    hprintln!("AGTRL dsp-selftest inputs={} mismatches={}", n, bad);
+    bad == 0
+}
+
 #[entry]
 fn main() -> ! {
     let mut region = 0u32;
@@ -280,7 +297,7 @@ fn main() -> ! {
         hprintln!("AGTRL error bad observation file");
         halt(debug::EXIT_FAILURE)
     };
-    let mut ok = true;
+    let mut ok = dsp_selftest();
     let models: &[(&str, &[u8])] = &[
         #[cfg(feature = "f32")]
         ("f32", MODEL_F32),

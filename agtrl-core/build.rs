@@ -1,0 +1,16 @@
+//! Sets `cfg(agtrl_dsp)` on targets with the Armv7E-M DSP extension (`SXTB16`, `SMLAD`), for
+//! `quant::dsp`. Stable Rust does not report `target_feature = "dsp"` (ARM target features
+//! are unstable), so the target name decides: every `thumbv7em-*` target has the extension.
+//! A nightly compiler that does report the feature (e.g. a Cortex-M33 with
+//! `-C target-feature=+dsp`) also enables it.
+fn main() {
+    println!("cargo::rustc-check-cfg=cfg(agtrl_dsp)");
+    println!("cargo::rerun-if-changed=build.rs");
+    let target = std::env::var("TARGET").unwrap_or_default();
+    let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
+    let features = std::env::var("CARGO_CFG_TARGET_FEATURE").unwrap_or_default();
+    let dsp_feature = arch == "arm" && features.split(',').any(|f| f == "dsp");
+    if target.starts_with("thumbv7em") || dsp_feature {
+        println!("cargo::rustc-cfg=agtrl_dsp");
+    }
+}
