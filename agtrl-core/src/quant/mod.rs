@@ -31,6 +31,7 @@
 //! assert!((act.dequantize(q) - 1.5).abs() <= act.scale / 2.0);
 //! ```
 
+pub mod dsp;
 pub mod fixed;
 pub mod kernels;
 pub mod model;
