@@ -146,3 +146,46 @@ fn int8_step_reports_capacity_and_input_errors() {
     assert_eq!(out.probs[0], 0.0);
     assert_eq!(out.probs[2], 0.0);
 }
+
+/// The DSP tile kernel QModel calls and the scalar reference give the same accumulator for
+/// every (row, channel), on every int8-weight site of the tiny fixture, for random 16-bit
+/// codes (row counts 1..=5 exercise the 2-row tiles and the odd tail).
+#[test]
+fn tile_kernel_equals_scalar_reference() {
+    use agtrl_core::quant::model::{for_each_acc_i16, for_each_acc_i16_reference};
+    use agtrl_core::rng::Rng;
+    let c = agtrl_core::format::Container::parse(INT8).unwrap();
+    let mut rng = Rng::new(7);
+    let mut checked = 0;
+    for t in c
+        .tensors()
+        .filter(|t| t.dtype == agtrl_core::format::DType::I8)
+    {
+        let (out, inp) = (t.shape.dims()[0] as usize, t.shape.dims()[1] as usize);
+        let bias: Vec<u8> = (0..out)
+            .flat_map(|i| (i as i32 * 37 - 50).to_le_bytes())
+            .collect();
+        let lin = agtrl_core::quant::LinearQ {
+            in_features: inp,
+            out_features: out,
+            weights: agtrl_core::quant::I8s(t.data),
+            bias: agtrl_core::quant::LeI32s(&bias),
+            requant: agtrl_core::quant::LeI32s(&[]),
+        };
+        for rows in 1..=5 {
+            let x: Vec<i16> = (0..rows * inp).map(|_| rng.next_u32() as i16).collect();
+            let mut a = vec![None; rows * out];
+            let mut b = vec![None; rows * out];
+            for_each_acc_i16(&lin, &x, rows, 0..out, |r, ch, acc| {
+                a[r * out + ch] = Some(acc)
+            });
+            for_each_acc_i16_reference(&lin, &x, rows, 0..out, |r, ch, acc| {
+                b[r * out + ch] = Some(acc)
+            });
+            assert!(a.iter().all(Option::is_some), "{} rows {rows}", t.name);
+            assert_eq!(a, b, "{} rows {rows}", t.name);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 5 * 5, "checked {checked}");
+}

@@ -1135,10 +1135,23 @@ impl<'a> QModel<'a> {
 /// `rows` rows of activation codes (`input` is `rows × in_features`, row-major) and the
 /// channels in `channels` (clipped to `out_features`), handed to `sink(row, channel, acc)`.
 ///
-/// Portable reference with the signature of the DSP kernel
-/// [`LinearQ::for_each_acc_i16`](super::kernels::LinearQ); wrapping adds keep it total, and the
-/// loader has proven that no wrap happens on a validated model ([`acc_fits_i32`]).
+/// The DSP kernel [`LinearQ::for_each_acc_i16`] (2 × 2 row × channel tiles, `SMLAD` on
+/// Armv7E-M); [`for_each_acc_i16_reference`] is the plain loop it must equal. Both wrap on
+/// overflow; the loader has proven that none happens on a validated model ([`acc_fits_i32`]).
+#[inline]
 pub fn for_each_acc_i16(
+    lin: &LinearQ<'_>,
+    input: &[i16],
+    rows: usize,
+    channels: Range<usize>,
+    sink: impl FnMut(usize, usize, i32),
+) {
+    lin.for_each_acc_i16(input, rows, channels, sink);
+}
+
+/// The portable scalar definition of [`for_each_acc_i16`] (same visits, same values; in
+/// row-major order).
+pub fn for_each_acc_i16_reference(
     lin: &LinearQ<'_>,
     input: &[i16],
     rows: usize,
