@@ -151,6 +151,7 @@ fn split_natural(w: &[u8; 4]) -> Split {
 }
 
 /// Two int16 activations as one word (low lane first), the `LDR` of a `[i16; 2]`.
+#[cfg(not(target_endian = "little"))]
 #[inline(always)]
 fn pair16(x: &[i16]) -> u32 {
     match x {
@@ -193,8 +194,21 @@ impl Lanes for i16 {
     /// Natural pairs `(x0, x1)`, `(x2, x3)`: two plain word loads; the weights are repacked.
     #[inline(always)]
     fn x(c: &[i16; 4]) -> Split {
-        let [a, b, d, e] = *c;
-        Split(pair16(&[a, b]), pair16(&[d, e]))
+        // Little endian: the eight bytes are the two words `(x0, x1)`, `(x2, x3)` as they
+        // sit in memory, so each becomes one `LDR` (LLVM does not merge two `LDRH` itself).
+        #[cfg(target_endian = "little")]
+        {
+            let [b0, b1, b2, b3, b4, b5, b6, b7]: [u8; 8] = bytemuck::cast(*c);
+            Split(
+                u32::from_le_bytes([b0, b1, b2, b3]),
+                u32::from_le_bytes([b4, b5, b6, b7]),
+            )
+        }
+        #[cfg(not(target_endian = "little"))]
+        {
+            let [a, b, d, e] = *c;
+            Split(pair16(&[a, b]), pair16(&[d, e]))
+        }
     }
     #[inline(always)]
     fn w(c: &[u8; 4]) -> Split {
