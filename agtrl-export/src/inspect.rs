@@ -2,9 +2,8 @@
 
 use std::fmt::Write as _;
 
-use agtrl_core::format::{DType, Precision};
+use agtrl_core::format::{DType, LeF32, Precision};
 use agtrl_core::model::Model;
-use agtrl_core::quant::LeF32s;
 use agtrl_core::quant::model::{ActPoint, QTensor, parse_int8_name};
 use serde::Serialize;
 
@@ -60,8 +59,8 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
             (DType::I8 | DType::I16, Some(QTensor::Values(key))) => {
                 let scale_name = QTensor::Scale(key).to_string();
                 c.tensor(&scale_name).map(|s| {
-                    let v = LeF32s(s.data);
-                    (0..v.len()).map(|i| v.get(i)).fold(0f32, f32::max) / 2.0
+                    let v = LeF32::new(s.data).unwrap_or_default();
+                    v.iter().fold(0f32, f32::max) / 2.0
                 })
             }
             _ => None,
@@ -78,15 +77,15 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
     if model.precision() == Precision::Int8
         && let Some(a) = c.tensor(agtrl_core::quant::model::ACTIVATIONS)
     {
-        let v = LeF32s(a.data);
+        let v = LeF32::new(a.data).unwrap_or_default();
         let cols = agtrl_core::quant::model::ACT_COLS;
         for (i, p) in ActPoint::all(model.config().layers).enumerate() {
             let at = cols * i;
             activations.push((
                 format!("{p:?}"),
-                v.get(at),
-                v.get(at + 1) as i32,
-                v.get(at + 2) as u8,
+                v.at(at),
+                v.at(at + 1) as i32,
+                v.at(at + 2) as u8,
             ));
         }
     }

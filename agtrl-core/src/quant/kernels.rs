@@ -77,32 +77,6 @@ impl LeI32s<'_> {
     }
 }
 
-/// A borrowed run of little-endian `f32` values stored as raw bytes (any alignment).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct LeF32s<'a>(pub &'a [u8]);
-
-impl LeF32s<'_> {
-    /// Number of values.
-    #[inline]
-    pub fn len(self) -> usize {
-        self.0.len() / 4
-    }
-    /// `true` when empty.
-    #[inline]
-    pub fn is_empty(self) -> bool {
-        self.0.len() < 4
-    }
-    /// Value `i`, or `0.0` past the end (never reached on a validated model).
-    #[inline]
-    pub fn get(self, i: usize) -> f32 {
-        let at = i.wrapping_mul(4);
-        match at.checked_add(4).and_then(|end| self.0.get(at..end)) {
-            Some(&[a, b, c, d]) => f32::from_le_bytes([a, b, c, d]),
-            _ => 0.0,
-        }
-    }
-}
-
 /// One quantized linear layer `y = W x + b` (PyTorch `nn.Linear` layout: `W` is
 /// `[out_features, in_features]`, row-major).
 ///

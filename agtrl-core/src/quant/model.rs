@@ -34,10 +34,10 @@ use core::ops::Range;
 use super::fixed::{
     ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, quantize_multiplier,
 };
-use super::kernels::{I8s, LeF32s, LeI32s, LinearQ};
+use super::kernels::{I8s, LeI32s, LinearQ};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
-use crate::format::{Container, DType, LayerTensor, Shape, TensorKey, TensorView};
+use crate::format::{Container, DType, LayerTensor, LeF32, Shape, TensorKey, TensorView};
 
 /// Name of the `[2 + 9 × layers, 3]` f32 tensor of activation `(scale, zero_point, bits)`
 /// triples, in [`ActPoint::index`] order.
@@ -349,7 +349,7 @@ pub struct QLinear<'a> {
     /// Kernel view.
     pub linear: LinearQ<'a>,
     /// `[out]` f32 weight scales.
-    pub w_scale: LeF32s<'a>,
+    pub w_scale: LeF32<'a>,
 }
 
 /// A borrowed run of little-endian `i16` values stored as raw bytes (any alignment).
@@ -423,7 +423,7 @@ pub struct QEmbed<'a> {
     /// `[hidden, 2]` `(multiplier, shift)` for [`QuantizedMultiplier::apply_64`].
     pub requant: LeI32s<'a>,
     /// `[hidden]` f32 weight scales.
-    pub w_scale: LeF32s<'a>,
+    pub w_scale: LeF32<'a>,
 }
 
 impl QEmbed<'_> {
@@ -451,7 +451,7 @@ pub struct QLayer<'a> {
     /// `linear2`.
     pub linear2: QLinear<'a>,
     /// `norm1.weight`, `norm1.bias`, `norm2.weight`, `norm2.bias` (f32 `[H]` each).
-    pub norms: [LeF32s<'a>; 4],
+    pub norms: [LeF32<'a>; 4],
     /// Requantization of `p·v` (Q15 × value units) to context units.
     pub ctx_requant: QuantizedMultiplier,
 }
@@ -460,7 +460,7 @@ pub struct QLayer<'a> {
 #[derive(Clone, Copy, Debug)]
 pub struct QModel<'a> {
     config: ModelConfig,
-    acts: LeF32s<'a>,
+    acts: LeF32<'a>,
     embed: QEmbed<'a>,
     layers: [QLayer<'a>; MAX_LAYERS],
     head: QLinear<'a>,
@@ -737,11 +737,11 @@ impl<'a> QModel<'a> {
         }
         let get = |t: QTensor| find(c, t).map(|v| v.data).ok_or(QuantLoadError::Missing(t));
         // 3. Activation scales, zero points and widths.
-        let acts = LeF32s(get(QTensor::Activations)?);
+        let acts = LeF32::new(get(QTensor::Activations)?).unwrap_or_default();
         for p in 0..acts.len() / ACT_COLS {
             let at = ACT_COLS * p;
-            check_scale(QTensor::Activations, at, acts.get(at))?;
-            let bits = acts.get(at + 2);
+            check_scale(QTensor::Activations, at, acts.at(at))?;
+            let bits = acts.at(at + 2);
             let wide = if bits == f32::from(BITS_8) {
                 false
             } else if bits == f32::from(BITS_16) {
@@ -749,7 +749,7 @@ impl<'a> QModel<'a> {
             } else {
                 return Err(QuantLoadError::BadBits { point: p as u32 });
             };
-            let zp = acts.get(at + 1);
+            let zp = acts.at(at + 1);
             let zp_ok = if wide {
                 zp == 0.0
             } else {
@@ -771,14 +771,14 @@ impl<'a> QModel<'a> {
         for s in sites(&config) {
             let w = get(QTensor::Values(s.weight))?;
             let b = get(QTensor::Values(s.bias))?;
-            let ws = LeF32s(get(QTensor::Scale(s.weight))?);
+            let ws = LeF32::new(get(QTensor::Scale(s.weight))?).unwrap_or_default();
             let rq = match s.out_points {
                 Some(_) => LeI32s(get(QTensor::Requant(s.weight))?),
                 None => LeI32s(&[]),
             };
             let x_in = act(s.in_point);
             for ch in 0..s.out {
-                let scale = ws.get(ch);
+                let scale = ws.at(ch);
                 check_scale(QTensor::Scale(s.weight), ch, scale)?;
                 if s.wide {
                     // |acc| <= |b| + inp · 2^15 · 2^15 < 2^46 + 2^40 < 2^47 (inp <= 1024).
@@ -876,9 +876,9 @@ impl<'a> QModel<'a> {
         {
             for (slot, t) in layer.norms.iter_mut().zip(NORM_TENSORS) {
                 let key = QTensor::Values(TensorKey::Layer(l as u8, t));
-                let v = LeF32s(get(key)?);
+                let v = LeF32::new(get(key)?).unwrap_or_default();
                 for i in 0..v.len() {
-                    if !v.get(i).is_finite() {
+                    if !v.at(i).is_finite() {
                         return Err(QuantLoadError::NonFinite {
                             tensor: key,
                             element: i as u32,
@@ -985,7 +985,7 @@ impl<'a> QModel<'a> {
                 );
                 set(x, r * h + c, store(y, a_emb, true));
                 if let Some(slot) = res.as_mut().and_then(|row| row.get_mut(c)) {
-                    *slot = (acc as f32 * (a_in.scale * emb.w_scale.get(c))).max(0.0);
+                    *slot = (acc as f32 * (a_in.scale * emb.w_scale.at(c))).max(0.0);
                 }
             }
         }
@@ -1124,7 +1124,7 @@ impl<'a> QModel<'a> {
         let n = cfg.n_actions;
         for_each_acc_i16(&self.head.linear, row0, 1, 0..n, |_, c, acc| {
             if let Some(out) = q_out.get_mut(c) {
-                *out = acc as f32 * (a_last.scale * self.head.w_scale.get(c));
+                *out = acc as f32 * (a_last.scale * self.head.w_scale.at(c));
             }
         });
         Ok(())
@@ -1290,7 +1290,7 @@ fn attention_probs(
 fn layer_norm_rows<const R: usize, const H: usize>(
     residual: &[[f32; H]; R],
     b: (&[i16], ActQuant),
-    (gain, bias): (LeF32s<'_>, LeF32s<'_>),
+    (gain, bias): (LeF32<'_>, LeF32<'_>),
     out: (&mut [[f32; H]; R], &mut [i16], ActQuant),
     rows: usize,
     h: usize,
@@ -1313,7 +1313,7 @@ fn layer_norm_rows<const R: usize, const H: usize>(
         let inv = 1.0 / libm::sqrtf(var + LN_EPS);
         let row: &mut [f32] = out_f32.get_mut(r).map(|x| &mut x[..]).unwrap_or_default();
         for (c, t) in tmp.iter().enumerate().take(h) {
-            let y = (*t - mean) * inv * gain.get(c) + bias.get(c);
+            let y = (*t - mean) * inv * gain.at(c) + bias.at(c);
             if let Some(slot) = row.get_mut(c) {
                 *slot = y;
             }
@@ -1330,12 +1330,12 @@ fn res_at<const R: usize, const H: usize>(res: &[[f32; H]; R], r: usize, c: usiz
         .unwrap_or(0.0)
 }
 
-fn act_at(acts: LeF32s<'_>, p: ActPoint) -> ActQuant {
+fn act_at(acts: LeF32<'_>, p: ActPoint) -> ActQuant {
     let i = ACT_COLS * p.index();
     ActQuant {
-        scale: acts.get(i),
-        zero_point: acts.get(i + 1) as i32,
-        bits: if acts.get(i + 2) == f32::from(BITS_16) {
+        scale: acts.at(i),
+        zero_point: acts.at(i + 1) as i32,
+        bits: if acts.at(i + 2) == f32::from(BITS_16) {
             BITS_16
         } else {
             BITS_8
