@@ -152,7 +152,7 @@ fn int8_step_reports_capacity_and_input_errors() {
 /// codes (row counts 1..=5 exercise the 2-row tiles and the odd tail).
 #[test]
 fn tile_kernel_equals_scalar_reference() {
-    use agtrl_core::quant::model::{for_each_acc_i16, for_each_acc_i16_reference};
+    use agtrl_core::quant::model::for_each_acc_i16_reference;
     use agtrl_core::rng::Rng;
     let c = agtrl_core::format::Container::parse(INT8).unwrap();
     let mut rng = Rng::new(7);
@@ -176,9 +176,7 @@ fn tile_kernel_equals_scalar_reference() {
             let x: Vec<i16> = (0..rows * inp).map(|_| rng.next_u32() as i16).collect();
             let mut a = vec![None; rows * out];
             let mut b = vec![None; rows * out];
-            for_each_acc_i16(&lin, &x, rows, 0..out, |r, ch, acc| {
-                a[r * out + ch] = Some(acc)
-            });
+            lin.for_each_acc_i16(&x, rows, 0..out, |r, ch, acc| a[r * out + ch] = Some(acc));
             for_each_acc_i16_reference(&lin, &x, rows, 0..out, |r, ch, acc| {
                 b[r * out + ch] = Some(acc)
             });

@@ -115,18 +115,14 @@ pub fn smlad_portable(a: u32, b: u32, acc: i32) -> i32 {
 mod tests {
     use super::*;
 
-    /// SplitMix64, enough for test inputs.
-    fn next(s: &mut u64) -> u32 {
-        *s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = *s;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (z ^ (z >> 31)) as u32
+    /// The low 32 bits of the crate's SplitMix64 stream: enough for test inputs.
+    fn next(s: &mut crate::rng::Rng) -> u32 {
+        s.next_u64() as u32
     }
 
     #[test]
     fn wrappers_match_the_lane_definition() {
-        let mut s = 7u64;
+        let mut s = crate::rng::Rng::new(7);
         for _ in 0..100_000 {
             let (x, y, acc) = (next(&mut s), next(&mut s), next(&mut s) as i32);
             let b = x.to_le_bytes().map(|v| i32::from(v as i8));

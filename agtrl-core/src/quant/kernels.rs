@@ -264,22 +264,23 @@ impl LinearQ<'_> {
     /// `2^31`, so on a validated model no wrap happens.
     #[inline]
     pub fn accumulate(&self, x: &[i8], c: usize) -> i32 {
-        let k = self.in_features;
-        let row = self.weights.window(c.wrapping_mul(k), k);
-        let k = k.min(x.len()).min(row.len());
-        let mut acc = [[self.bias.get(c)]];
-        tile11::<i8>([x], [row], k, &mut acc);
-        acc[0][0]
+        self.accumulate_lanes(x, c)
     }
 
     /// [`LinearQ::accumulate`] for an int16 activation row.
     #[inline]
     pub fn accumulate_i16(&self, x: &[i16], c: usize) -> i32 {
+        self.accumulate_lanes(x, c)
+    }
+
+    /// The one-row, one-channel dot product shared by the int8 and int16 paths.
+    #[inline(always)]
+    fn accumulate_lanes<T: Lanes>(&self, x: &[T], c: usize) -> i32 {
         let k = self.in_features;
         let row = self.weights.window(c.wrapping_mul(k), k);
         let k = k.min(x.len()).min(row.len());
         let mut acc = [[self.bias.get(c)]];
-        tile11::<i16>([x], [row], k, &mut acc);
+        tile11::<T>([x], [row], k, &mut acc);
         acc[0][0]
     }
 
@@ -398,13 +399,7 @@ impl LinearQ<'_> {
         act_min: i32,
         act_max: i32,
     ) {
-        let n = self.out_features;
-        let rows = rows.min(out.len().checked_div(n).unwrap_or(0));
-        self.for_each_acc(input, rows, 0..n, |r, c, acc| {
-            if let Some(y) = out.get_mut(r * n + c) {
-                *y = self.requantize(acc, c, out_zp, act_min, act_max);
-            }
-        });
+        self.forward_lanes(input, rows, out, out_zp, act_min, act_max);
     }
 
     /// [`LinearQ::forward_rows`] for int16 input rows (`rows × in_features` i16), int8 out.
@@ -417,9 +412,23 @@ impl LinearQ<'_> {
         act_min: i32,
         act_max: i32,
     ) {
+        self.forward_lanes(input, rows, out, out_zp, act_min, act_max);
+    }
+    /// The requantizing row walk shared by [`LinearQ::forward_rows`] and
+    /// [`LinearQ::forward_rows_i16`].
+    #[inline(always)]
+    fn forward_lanes<T: Lanes>(
+        &self,
+        input: &[T],
+        rows: usize,
+        out: &mut [i8],
+        out_zp: i32,
+        act_min: i32,
+        act_max: i32,
+    ) {
         let n = self.out_features;
         let rows = rows.min(out.len().checked_div(n).unwrap_or(0));
-        self.for_each_acc_i16(input, rows, 0..n, |r, c, acc| {
+        self.tiles(input, rows, 0..n, |r, c, acc| {
             if let Some(y) = out.get_mut(r * n + c) {
                 *y = self.requantize(acc, c, out_zp, act_min, act_max);
             }
@@ -433,12 +442,9 @@ mod tests {
 
     use super::*;
 
-    fn next(s: &mut u64) -> u32 {
-        *s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = *s;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (z ^ (z >> 31)) as u32
+    /// The low 32 bits of the crate's SplitMix64 stream: enough for test inputs.
+    fn next(s: &mut crate::rng::Rng) -> u32 {
+        s.next_u64() as u32
     }
 
     /// Every (rows, in, out) shape up to odd sizes and tails: the tiled accumulators equal the
@@ -446,7 +452,7 @@ mod tests {
     /// visited once.
     #[test]
     fn tiles_equal_the_scalar_dot_product() {
-        let mut s = 1u64;
+        let mut s = crate::rng::Rng::new(1);
         for rows in 1..6 {
             for k in [1, 3, 4, 7, 8, 9, 32, 33] {
                 for n in 1..6 {

@@ -1122,35 +1122,20 @@ impl<'a> QModel<'a> {
         let a_last = self.activation(ActPoint::layer_input(cfg.layers));
         let row0 = x.get(..h).unwrap_or(&[]);
         let n = cfg.n_actions;
-        for_each_acc_i16(&self.head.linear, row0, 1, 0..n, |_, c, acc| {
-            if let Some(out) = q_out.get_mut(c) {
-                *out = acc as f32 * (a_last.scale * self.head.w_scale.at(c));
-            }
-        });
+        self.head
+            .linear
+            .for_each_acc_i16(row0, 1, 0..n, |_, c, acc| {
+                if let Some(out) = q_out.get_mut(c) {
+                    *out = acc as f32 * (a_last.scale * self.head.w_scale.at(c));
+                }
+            });
         Ok(())
     }
 }
 
-/// The int32 accumulators `bias[c] + Σ_k x[r][k] w[c][k]` of an int8-weight linear layer for
-/// `rows` rows of activation codes (`input` is `rows × in_features`, row-major) and the
-/// channels in `channels` (clipped to `out_features`), handed to `sink(row, channel, acc)`.
-///
-/// The DSP kernel [`LinearQ::for_each_acc_i16`] (2 × 2 row × channel tiles, `SMLAD` on
-/// Armv7E-M); [`for_each_acc_i16_reference`] is the plain loop it must equal. Both wrap on
-/// overflow; the loader has proven that none happens on a validated model ([`acc_fits_i32`]).
-#[inline]
-pub fn for_each_acc_i16(
-    lin: &LinearQ<'_>,
-    input: &[i16],
-    rows: usize,
-    channels: Range<usize>,
-    sink: impl FnMut(usize, usize, i32),
-) {
-    lin.for_each_acc_i16(input, rows, channels, sink);
-}
-
-/// The portable scalar definition of [`for_each_acc_i16`] (same visits, same values; in
-/// row-major order).
+/// The portable scalar definition of [`LinearQ::for_each_acc_i16`] (same visits, same
+/// values; in row-major order). Both wrap on overflow; the loader has proven that none
+/// happens on a validated model ([`acc_fits_i32`]).
 pub fn for_each_acc_i16_reference(
     lin: &LinearQ<'_>,
     input: &[i16],
@@ -1201,10 +1186,10 @@ fn in_proj(
         set(dst, r * h + (c - part * h), store(y, a, false));
     };
     if q_rows == rows {
-        for_each_acc_i16(lin, x, rows, 0..3 * h, &mut sink);
+        lin.for_each_acc_i16(x, rows, 0..3 * h, &mut sink);
     } else {
-        for_each_acc_i16(lin, x, q_rows, 0..h, &mut sink);
-        for_each_acc_i16(lin, x, rows, h..3 * h, &mut sink);
+        lin.for_each_acc_i16(x, q_rows, 0..h, &mut sink);
+        lin.for_each_acc_i16(x, rows, h..3 * h, &mut sink);
     }
 }
 
@@ -1221,7 +1206,7 @@ fn linear_rows(
     relu: bool,
 ) {
     let c0 = channels.start;
-    for_each_acc_i16(lin, input, rows, channels, |r, c, acc| {
+    lin.for_each_acc_i16(input, rows, channels, |r, c, acc| {
         let y = super::fixed::multiply_by_quantized_multiplier(
             acc,
             lin.requant.get(2 * c),
