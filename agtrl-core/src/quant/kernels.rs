@@ -370,16 +370,19 @@ impl LinearQ<'_> {
         }
     }
 
+    /// An accumulator of channel `c` times that channel's `(multiplier, shift)`: the output
+    /// in units of the output scale, before the zero point and clamping.
+    #[inline(always)]
+    pub fn rescale(&self, acc: i32, c: usize) -> i32 {
+        multiply_by_quantized_multiplier(acc, self.requant.get(2 * c), self.requant.get(2 * c + 1))
+    }
+
     /// Requantizes an accumulator of channel `c` to the output code: multiplier and shift,
     /// `+ out_zp`, clamped to `[act_min, act_max]` and to int8.
     #[inline(always)]
     fn requantize(&self, acc: i32, c: usize, out_zp: i32, act_min: i32, act_max: i32) -> i8 {
-        let m = multiply_by_quantized_multiplier(
-            acc,
-            self.requant.get(2 * c),
-            self.requant.get(2 * c + 1),
-        );
-        m.saturating_add(out_zp)
+        self.rescale(acc, c)
+            .saturating_add(out_zp)
             .max(act_min)
             .min(act_max)
             .clamp(-128, 127) as i8
