@@ -1172,14 +1172,17 @@ fn in_proj(
     acts: [ActQuant; 3],
 ) {
     let mut sink = |r: usize, c: usize, acc: i32| {
-        let (dst, a, c0) = if c < h {
-            (&mut *q, acts[0], 0)
-        } else if c < 2 * h {
-            (&mut *k, acts[1], h)
-        } else {
-            (&mut *v, acts[2], 2 * h)
+        let part = c / h.max(1);
+        let (dst, a) = match part {
+            0 => (&mut *q, acts[0]),
+            1 => (&mut *k, acts[1]),
+            _ => (&mut *v, acts[2]),
         };
-        set(dst, r * h + (c - c0), store(lin.rescale(acc, c), a, false));
+        set(
+            dst,
+            r * h + (c - part * h),
+            store(lin.rescale(acc, c), a, false),
+        );
     };
     if q_rows == rows {
         lin.for_each_acc_i16(x, rows, 0..3 * h, &mut sink);
