@@ -1,6 +1,6 @@
 # timeout: 1200
 # agtrl-export end to end on the committed fixtures (the pinned int8 bytes must come out again),
-# and the cargo-fuzz targets (outside the workspace, nightly) must still compile against
+# and the cargo-fuzz targets (outside the workspace) must still compile against
 # agtrl-core. Running the fuzzers is a manual step: agtrl-core/fuzz/README.md.
 set -euo pipefail
 fx=agtrl-export/tests/fixtures
@@ -16,8 +16,12 @@ cmp "$tmp/m.agtrl" "$fx/tiny.int8.agtrl"
 # refuse a format-1 file with the re-export hint.
 command -v python3 >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 >/dev/null; } \
     || { echo "45-export: python3 is needed for agtrl-core/fixtures/read_agtrl.py" >&2; exit 1; }
-python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.int8.agtrl" | grep -q '^activations (bits, scale, zero point)'
-python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.f32.agtrl" | grep -q '^version 2, precision f32'
+# (Output goes to a file before grep: `reader | grep -q` under pipefail fails whenever grep exits
+# before the reader's last write, a race that depends on the machine.)
+python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.int8.agtrl" > "$tmp/py-int8.txt"
+grep -q '^activations (bits, scale, zero point)' "$tmp/py-int8.txt"
+python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.f32.agtrl" > "$tmp/py-f32.txt"
+grep -q '^version 2, precision f32' "$tmp/py-f32.txt"
 if python3 agtrl-core/fixtures/read_agtrl.py agtrl-core/fuzz/seeds/loader/v1_tiny.int8.agtrl 2> "$tmp/v1.txt"; then
     echo "the Python reader accepted a format-1 file" >&2; exit 1
 fi
@@ -32,14 +36,7 @@ if "$bin" inspect "$tmp/bad.agtrl" 2> "$tmp/err.txt"; then
     echo "a corrupted model was accepted" >&2; exit 1
 fi
 grep -q 'checksum mismatch' "$tmp/err.txt"
-if ! rustup toolchain list | grep -q nightly; then
-    rustup toolchain install nightly --profile minimal || true
-fi
-if rustup toolchain list | grep -q nightly; then
-    cargo +nightly check --manifest-path agtrl-core/fuzz/Cargo.toml --bins
-else
-    echo "################################################################################"
-    echo "WARNING: no nightly toolchain on this machine and none could be installed:"
-    echo "         the cargo-fuzz targets in agtrl-core/fuzz were NOT compiled."
-    echo "################################################################################"
-fi
+# The fuzz targets must still compile against agtrl-core. `cargo check` needs no nightly (only
+# `cargo fuzz run` does, for the sanitizer flags), so the check runs on the machine's stable
+# toolchain and never depends on fetching another one.
+cargo check --locked --manifest-path agtrl-core/fuzz/Cargo.toml --bins

@@ -26,11 +26,11 @@ if ! command -v qemu-system-arm >/dev/null; then
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm >/dev/null \
         || fail "apt-get install qemu-system-arm"
 fi
-qemu-system-arm --version | head -n1
+qemu-system-arm --version > "$work/qemu-version.txt"; sed -n 1p "$work/qemu-version.txt"
 rustup target add thumbv7em-none-eabihf thumbv6m-none-eabi || fail "rustup target add"
 rustup component add llvm-tools || fail "rustup component add llvm-tools"
 sysroot=$(rustc --print sysroot)
-llvm_size=$(find "$sysroot" -name llvm-size -type f | head -n1)
+llvm_size=$(find "$sysroot" -name llvm-size -type f -print -quit)
 [ -x "$llvm_size" ] || fail "llvm-size not found under $sysroot"
 
 echo "--- insn_count plugin"
@@ -40,7 +40,7 @@ plugin=$work/plugin/libinsn_count.so
 echo "--- host tool: record observations, export f32 and int8 models"
 (cd "$fw/host" && CARGO_TARGET_DIR="$work/host-target" cargo build --release) \
     || fail "building the host tool"
-host=$(find "$work/host-target" -path '*release/agtrl-fw-host' -type f | head -n1)
+host=$(find "$work/host-target" -path '*release/agtrl-fw-host' -type f -print -quit)
 [ -x "$host" ] || fail "host tool binary not found"
 "$host" gen "$work/data" || fail "generating firmware inputs"
 
