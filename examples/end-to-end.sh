@@ -35,5 +35,5 @@ echo "== export int8 and f32"
 "$BIN/agtrl-export" inspect "$RUN/model-int8.agtrl"
 
 echo "== run the int8 model through agtrl-core, per agent, and compare with f32"
-"$BIN/agtrl-export" eval "$RUN/model-int8.agtrl" --env spread --episodes "$EPISODES"
-"$BIN/agtrl-export" compare "$RUN/model-f32.agtrl" "$RUN/model-int8.agtrl" --env spread --episodes "$EPISODES"
+"$BIN/agtrl-export" eval "$RUN/model-int8.agtrl" --run "$RUN" --episodes "$EPISODES"
+"$BIN/agtrl-export" compare "$RUN/model-f32.agtrl" "$RUN/model-int8.agtrl" --run "$RUN" --episodes "$EPISODES"

@@ -76,6 +76,57 @@ impl EnvSetup {
         }
     }
 
+    /// The environment and training view of an agtrl-train run folder's `config.json`
+    /// (`env`, `agents`, `view.radius`, `view.fov_deg`, and the `no-dynamic` / `no-ag-in` /
+    /// `no-is-ag` ablations), greedy, without the training dropout.
+    ///
+    /// Read as plain JSON so agtrl-export does not depend on the trainer; a missing or
+    /// mistyped field is an error naming it.
+    pub fn from_run_config(json: &str) -> Result<Self, RunConfigError> {
+        use serde_json::Value;
+        let v: Value = serde_json::from_str(json).map_err(|e| RunConfigError(e.to_string()))?;
+        let field = |name: &str| {
+            v.get(name)
+                .ok_or_else(|| RunConfigError(format!("no `{name}`")))
+        };
+        let env = field("env")?
+            .as_str()
+            .ok_or_else(|| RunConfigError("`env` is not a string".into()))?
+            .to_string();
+        let opt_num = |x: Option<&Value>, name: &str| -> Result<Option<f64>, RunConfigError> {
+            match x {
+                None | Some(Value::Null) => Ok(None),
+                Some(n) => n
+                    .as_f64()
+                    .map(Some)
+                    .ok_or_else(|| RunConfigError(format!("`{name}` is not a number"))),
+            }
+        };
+        let agents = match opt_num(v.get("agents"), "agents")? {
+            None => None,
+            Some(n) if n >= 1.0 && n.fract() == 0.0 && n <= 1e6 => Some(n as usize),
+            Some(n) => return Err(RunConfigError(format!("`agents` = {n} is not a count"))),
+        };
+        let view = v.get("view");
+        let radius = opt_num(view.and_then(|w| w.get("radius")), "view.radius")?.map(|r| r as f32);
+        let fov = opt_num(view.and_then(|w| w.get("fov_deg")), "view.fov_deg")?.map(|r| r as f32);
+        let ablations: Vec<&str> = match v.get("ablations") {
+            None | Some(Value::Null) => Vec::new(),
+            Some(Value::Array(a)) => a.iter().filter_map(Value::as_str).collect(),
+            Some(_) => return Err(RunConfigError("`ablations` is not a list".into())),
+        };
+        Ok(Self {
+            env,
+            agents,
+            radius,
+            fov,
+            static_graph: ablations.contains(&"no-dynamic"),
+            no_ag_in: ablations.contains(&"no-ag-in"),
+            no_is_ag: ablations.contains(&"no-is-ag"),
+            ..Self::default()
+        })
+    }
+
     /// Builds the environment and sets its view.
     pub fn build(&self) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
         let opts = EnvOptions {
@@ -130,6 +181,11 @@ impl EnvSetup {
         )
     }
 }
+
+/// A run folder's `config.json` that does not describe an environment setup.
+#[derive(Debug, thiserror::Error)]
+#[error("not an agtrl-train run config: {0}")]
+pub struct RunConfigError(pub String);
 
 /// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
@@ -403,9 +459,15 @@ fn parse_drop(s: &str) -> Result<usize, String> {
 /// Environment and view options shared by `eval` and `compare`.
 #[derive(Clone, Debug, clap::Args)]
 pub struct EnvArgs {
-    /// Environment: spread, tag or `smac:<scenario>`.
+    /// Environment: spread, tag or `smac:<scenario>` (or from `--run`).
+    #[arg(long, required_unless_present = "run")]
+    pub env: Option<String>,
+    /// An agtrl-train run folder: environment, agents and the training view (radius, field
+    /// of view, the AG_IN / IS_AG / static-graph ablation switches) come from its
+    /// `config.json`, so the model is evaluated under the view it was trained with; flags
+    /// given as well override it. The training dropout is not carried over.
     #[arg(long)]
-    pub env: String,
+    pub run: Option<PathBuf>,
     /// Episodes to run.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
@@ -418,10 +480,12 @@ pub struct EnvArgs {
     /// Drop exactly k edges per step (the paper's #drop protocol), or `all`.
     #[arg(long, value_parser = parse_drop)]
     pub drop_edges: Option<usize>,
-    /// Field of view in degrees (default 120; 360 = omnidirectional).
+    /// Field of view in degrees (default: the run's with `--run`, else the env's 120;
+    /// 360 = omnidirectional).
     #[arg(long)]
     pub fov: Option<f32>,
-    /// Communication radius (default: the paper's, 1.0 Spread, 2.0 tag, 15 SMAC).
+    /// Communication radius (default: the run's with `--run`, else the paper's: 1.0 Spread,
+    /// 2.0 tag, 15 SMAC).
     #[arg(long)]
     pub radius: Option<f32>,
     /// Number of agents (Spread, tag).
@@ -448,21 +512,31 @@ pub struct EnvArgs {
 }
 
 impl EnvArgs {
-    /// The setup these options describe.
-    pub fn setup(&self) -> EnvSetup {
-        EnvSetup {
-            env: self.env.clone(),
-            agents: self.agents,
-            radius: self.radius,
-            fov: self.fov,
+    /// The setup these options describe: the run folder's training setup (when `--run` is
+    /// given) with every explicitly given flag on top.
+    pub fn setup(&self) -> anyhow::Result<EnvSetup> {
+        let base = match &self.run {
+            Some(dir) => {
+                let path = dir.join(crate::run::files::CONFIG);
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                EnvSetup::from_run_config(&text).with_context(|| format!("{}", path.display()))?
+            }
+            None => EnvSetup::default(),
+        };
+        Ok(EnvSetup {
+            env: self.env.clone().unwrap_or(base.env),
+            agents: self.agents.or(base.agents),
+            radius: self.radius.or(base.radius),
+            fov: self.fov.or(base.fov),
             comm_dropout: self.comm_dropout,
             drop_edges: self.drop_edges,
-            static_graph: self.static_graph,
-            no_ag_in: self.no_ag_in,
-            no_is_ag: self.no_is_ag,
+            static_graph: self.static_graph || base.static_graph,
+            no_ag_in: self.no_ag_in || base.no_ag_in,
+            no_is_ag: self.no_is_ag || base.no_is_ag,
             max_rows: self.max_rows,
             sample_seed: self.sample,
-        }
+        })
     }
 }
 
@@ -536,7 +610,7 @@ impl DeployCommand {
             } => {
                 let bytes = load(&model)?;
                 let m = Model::from_bytes(&bytes).map_err(|e| anyhow!("{e}"))?;
-                let setup = env.setup();
+                let setup = env.setup()?;
                 let built = setup.build()?;
                 let view = setup.describe(&*built);
                 let mut rec = record.as_ref().map(|_| Recorder::new(record_limit));
@@ -570,7 +644,7 @@ impl DeployCommand {
                 let (rb, cb) = (load(&reference)?, load(&candidate)?);
                 let r = Model::from_bytes(&rb).map_err(|e| anyhow!("{e}"))?;
                 let c = Model::from_bytes(&cb).map_err(|e| anyhow!("{e}"))?;
-                let setup = env.setup();
+                let setup = env.setup()?;
                 let built = setup.build()?;
                 let view = setup.describe(&*built);
                 let report = compare_models(&r, &c, &setup, env.episodes, env.seed, max_samples)

@@ -306,3 +306,98 @@ fn cli_bad_input_exits_non_zero_with_a_message() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+/// `--run` takes the environment and the training view from a run folder's config.json (the
+/// `.agtrl` file does not record it); explicit flags win; a bad config is an error, exit 1.
+#[test]
+fn cli_eval_takes_the_training_view_from_the_run_folder() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let f = dir.path().join("d7.f32.agtrl");
+    let fx = fixture();
+    let o = run(&[
+        "import-safetensors",
+        fx.to_str().expect("utf8"),
+        "--format",
+        "f32",
+        "-o",
+        f.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run_dir = dir.path().join("run");
+    std::fs::create_dir(&run_dir).expect("mkdir");
+    // The fields agtrl-train writes (the rest of its config is ignored here).
+    std::fs::write(
+        run_dir.join("config.json"),
+        r#"{"env": "spread", "agents": 4, "algo": "ppo", "ablations": ["no-is-ag"],
+            "view": {"radius": 1.5, "fov_deg": 360.0, "dropout": 0.2}, "steps": 10}"#,
+    )
+    .expect("write");
+    let (m, r) = (f.to_str().expect("utf8"), run_dir.to_str().expect("utf8"));
+    let o = run(&["eval", m, "--run", r, "--episodes", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("spread (4 agents")
+            && table.contains("radius 1.5, FOV 360°, dropout 0,")
+            && table.contains("IS_AG off"),
+        "{table}"
+    );
+    let o = run(&[
+        "eval",
+        m,
+        "--run",
+        r,
+        "--episodes",
+        "2",
+        "--fov",
+        "120",
+        "--agents",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("spread (3 agents") && table.contains("FOV 120°"),
+        "{table}"
+    );
+
+    // Neither --env nor --run: a usage error. A run folder without config, or a config
+    // without `env`: a message naming the file.
+    let o = run(&["eval", m, "--episodes", "2"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let o = run(&["eval", m, "--run", dir.path().to_str().expect("utf8")]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
+    std::fs::write(run_dir.join("config.json"), r#"{"agents": 3}"#).expect("write");
+    let o = run(&["eval", m, "--run", r, "--episodes", "2"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no `env`"), "{}", stderr(&o));
+}
+
+#[test]
+fn run_config_fields_are_checked() {
+    let ok = EnvSetup::from_run_config(
+        r#"{"env": "tag", "agents": null, "ablations": ["no-dynamic", "no-ag-in"],
+            "view": {"radius": null, "fov_deg": 120.0}}"#,
+    )
+    .expect("valid");
+    assert_eq!(ok.env, "tag");
+    assert_eq!((ok.agents, ok.radius, ok.fov), (None, None, Some(120.0)));
+    assert!(ok.static_graph && ok.no_ag_in && !ok.no_is_ag);
+    for (bad, why) in [
+        ("not json", "expected"),
+        (r#"{"env": 3}"#, "`env` is not a string"),
+        (r#"{"env": "spread", "agents": 2.5}"#, "not a count"),
+        (
+            r#"{"env": "spread", "view": {"fov_deg": "wide"}}"#,
+            "`view.fov_deg`",
+        ),
+        (
+            r#"{"env": "spread", "ablations": "no-ag-in"}"#,
+            "not a list",
+        ),
+    ] {
+        let e = EnvSetup::from_run_config(bad).expect_err(bad).to_string();
+        assert!(e.contains(why), "{bad}: {e}");
+    }
+}
