@@ -19,6 +19,8 @@ pub struct EnvOptions {
     pub prey: Option<PreyPolicy>,
     /// Episode limit override (MPE default 25).
     pub episode_limit: Option<usize>,
+    /// Tag: distance-shaping coefficient (see [`MpeEnv::set_tag_shaping`]); default 0, off.
+    pub tag_shaping: Option<f64>,
 }
 
 /// Build the environment called `name`: `spread`, `tag` or `smac:<scenario>`.
@@ -33,6 +35,12 @@ pub struct EnvOptions {
 pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
     match name {
         "spread" => {
+            if opts.tag_shaping.is_some() {
+                return Err(EnvError::InvalidParam {
+                    name: "tag_shaping",
+                    reason: "only the tag scenario has shaping".into(),
+                });
+            }
             let d = SpreadConfig::default();
             Ok(Box::new(MpeEnv::spread(SpreadConfig {
                 n_agents: opts.n_agents.unwrap_or(d.n_agents),
@@ -42,13 +50,17 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
         }
         "tag" => {
             let d = TagConfig::default();
-            Ok(Box::new(MpeEnv::tag(TagConfig {
+            let mut env = MpeEnv::tag(TagConfig {
                 n_predators: opts.n_agents.unwrap_or(d.n_predators),
                 n_prey: opts.n_prey.unwrap_or(d.n_prey),
                 n_obstacles: opts.n_obstacles.unwrap_or(d.n_obstacles),
                 max_cycles: opts.episode_limit.unwrap_or(d.max_cycles),
                 prey: opts.prey.unwrap_or(d.prey),
-            })?))
+            })?;
+            if let Some(c) = opts.tag_shaping {
+                env.set_tag_shaping(c)?;
+            }
+            Ok(Box::new(env))
         }
         _ => match name.strip_prefix("smac:") {
             Some(scenario) => make_smac(scenario, opts),
@@ -68,6 +80,7 @@ fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv 
         ("n_obstacles", opts.n_obstacles.is_some()),
         ("prey", opts.prey.is_some()),
         ("episode_limit", opts.episode_limit.is_some()),
+        ("tag_shaping", opts.tag_shaping.is_some()),
     ];
     if let Some((name, _)) = ignored.iter().find(|(_, set)| *set) {
         return Err(EnvError::InvalidParam {

@@ -24,6 +24,11 @@
 //! obstacle − own pos, other agent − own pos (env order), velocities of the prey.
 //! State: every agent's pos and vel (predators, then prey), then every obstacle's pos.
 //!
+//! Optional dense shaping ([`MpeEnv::set_tag_shaping`], off by default as in mpe2): with
+//! coefficient `c` every predator's reward gets `−c·Σ_adv min_prey |p_adv − p_prey|`, mpe2's
+//! `adversary_reward` with its hard-coded `shape = True` when `c = 0.1`. Episode returns
+//! ([`MultiAgentEnv::episode_metrics`]) always count the unshaped reward.
+//!
 //! # Entity view (see [`crate::ObsView`])
 //! Rows are built with agtrl-core's communication graph; see [`entity`] for the layout.
 
@@ -138,6 +143,8 @@ pub struct MpeEnv {
     world_actions: Vec<usize>,
     prey_rng: Rng,
     entity: entity::EntityState,
+    /// Tag distance-shaping coefficient (0 = mpe2's default, no shaping).
+    shape: f64,
 }
 
 fn invalid(name: &'static str, reason: impl Into<String>) -> EnvError {
@@ -293,6 +300,7 @@ impl MpeEnv {
             world_actions: vec![0; n_world],
             prey_rng: Rng::new(0),
             entity: entity::EntityState::new(n_world)?,
+            shape: 0.0,
         };
         env.set_view(view)?;
         env.reset(0);
@@ -307,6 +315,30 @@ impl MpeEnv {
     /// The physical world (agents first, then landmarks/obstacles).
     pub fn world(&self) -> &World {
         &self.world
+    }
+
+    /// Switch on the Predator-Prey distance shaping: every predator's step reward gets
+    /// `−coef·Σ_adv min_prey |p_adv − p_prey|` (mpe2's `adversary_reward` with `shape = True`
+    /// is `coef = 0.1`; 0 switches it off, the default). The episode returns in
+    /// [`MultiAgentEnv::episode_metrics`] stay unshaped. Errors on a Spread env or a
+    /// negative / non-finite `coef`.
+    pub fn set_tag_shaping(&mut self, coef: f64) -> Result<(), EnvError> {
+        if !matches!(self.scenario, Scenario::Tag(_)) {
+            return Err(invalid("tag_shaping", "only the tag scenario has shaping"));
+        }
+        if !(coef.is_finite() && coef >= 0.0) {
+            return Err(invalid(
+                "tag_shaping",
+                format!("must be finite and >= 0, got {coef}"),
+            ));
+        }
+        self.shape = coef;
+        Ok(())
+    }
+
+    /// The Predator-Prey distance-shaping coefficient (0 = off).
+    pub fn tag_shaping(&self) -> f64 {
+        self.shape
     }
 
     /// The seed of the current episode.
@@ -385,8 +417,17 @@ impl MpeEnv {
         self.world.step(actions);
         self.t += 1;
         let info = self.compute_rewards();
-        for (ret, r) in self.returns.iter_mut().zip(&self.rewards) {
-            *ret += r;
+        // Shaped Tag runs: the predators' returns count the unshaped reward, 10 per contact.
+        let unshaped_pred = match self.scenario {
+            Scenario::Tag(cfg) if self.shape != 0.0 => cfg.n_predators,
+            _ => 0,
+        };
+        for (i, (ret, r)) in self.returns.iter_mut().zip(&self.rewards).enumerate() {
+            *ret += if i < unshaped_pred {
+                10.0 * f64::from(info.captures)
+            } else {
+                *r
+            };
         }
         self.collisions += u64::from(info.collisions);
         self.captures += u64::from(info.captures);
@@ -446,7 +487,25 @@ impl MpeEnv {
                         }
                     }
                 }
-                let adv_reward = 10.0 * f64::from(contacts);
+                let mut adv_reward = 10.0 * f64::from(contacts);
+                if self.shape != 0.0 {
+                    // mpe2's order: rew = 0; rew -= c·min_g |g − adv| per adversary; then
+                    // rew += 10 per contact.
+                    let mut rew = 0.0f64;
+                    for adv in &agents[..a] {
+                        let m = agents[a..n]
+                            .iter()
+                            .map(|g| dist(g.pos, adv.pos))
+                            .fold(f64::INFINITY, f64::min);
+                        if m.is_finite() {
+                            rew -= self.shape * m;
+                        }
+                    }
+                    for _ in 0..contacts {
+                        rew += 10.0;
+                    }
+                    adv_reward = rew;
+                }
                 for r in &mut self.rewards[..a] {
                     *r = adv_reward;
                 }
