@@ -198,6 +198,15 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Greedy evaluation episodes at the end of training.
     pub final_eval_episodes: usize,
+    /// Predator-Prey: distance-shaping coefficient of the predators' training reward
+    /// (`agtrl_env::mpe::MpeEnv::set_tag_shaping`; `None`/0 = unshaped, mpe2's default).
+    /// Evaluation reports the unshaped return and the capture rate either way.
+    #[serde(default)]
+    pub tag_shaping: Option<f64>,
+    /// Behaviour-cloning warm start of the actor before PPO (`None` = off); see
+    /// [`crate::bc`].
+    #[serde(default)]
+    pub warm_start: Option<crate::bc::BcConfig>,
 }
 
 impl TrainConfig {
@@ -231,6 +240,8 @@ impl TrainConfig {
             vd: crate::vd::VdConfig::default(),
             checkpoint_every: 5,
             final_eval_episodes: 100,
+            tag_shaping: None,
+            warm_start: None,
         }
     }
 

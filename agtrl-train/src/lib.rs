@@ -28,7 +28,9 @@
 #![deny(missing_docs)]
 
 pub mod backend;
+pub mod bc;
 pub mod cli;
+pub mod compare;
 pub mod config;
 pub mod data;
 pub mod inference;

@@ -322,6 +322,20 @@ impl Ppo {
         self.model().valid().policy
     }
 
+    /// Replaces the actor's weights (a warm start such as [`crate::bc::warm_start`], before
+    /// the first update); the critic and the optimiser state stay. `policy` must live on
+    /// [`Self::device`].
+    pub fn set_policy(&mut self, policy: Policy) {
+        if let Some(m) = self.model.as_mut() {
+            m.policy = policy;
+        }
+    }
+
+    /// The autodiff device the learner trains on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     /// The trainer state.
     pub fn state(&self) -> &PpoState {
         &self.state

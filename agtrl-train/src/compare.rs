@@ -1,0 +1,312 @@
+//! A trained MPE policy next to the scripted references on the *same* episodes: the
+//! protocol of `agtrl-env`'s `scripted_scores` example ([`agtrl_env::policy::evaluate`]:
+//! episode k reset with seed `seed0 + k`, the environment's default prey, every metric as
+//! there), with the trained policy acting greedily (argmax Q) on its entity view.
+//!
+//! `agtrl compare-scripted --run DIR --episodes 1000` prints one row per policy; with
+//! `--episodes 1000 --seed 0` the scripted rows are exactly the README's
+//! `scripted_scores` numbers (chase-nearest 0.778 on tag).
+
+use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
+use agtrl_env::policy::{Scores, ScriptedKind, ScriptedPolicy, evaluate};
+use agtrl_env::{EnvError, MultiAgentEnv};
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Ablation, TrainConfig};
+use crate::data::{Dims, obs_tensors, to_vec};
+use crate::inference::{EvalOverrides, view_for};
+use crate::model::Policy;
+
+/// The run's MPE environment (Spread or tag) as an [`MpeEnv`], with the run's view and
+/// shaping (which changes no metric).
+pub fn mpe_env(cfg: &TrainConfig) -> Result<MpeEnv, EnvError> {
+    let mut env = match cfg.env.as_str() {
+        "spread" => {
+            let d = SpreadConfig::default();
+            MpeEnv::spread(SpreadConfig {
+                n_agents: cfg.agents.unwrap_or(d.n_agents),
+                ..d
+            })?
+        }
+        "tag" => {
+            let d = TagConfig::default();
+            let mut e = MpeEnv::tag(TagConfig {
+                n_predators: cfg.agents.unwrap_or(d.n_predators),
+                ..d
+            })?;
+            if let Some(c) = cfg.tag_shaping {
+                e.set_tag_shaping(c)?;
+            }
+            e
+        }
+        other => {
+            return Err(EnvError::InvalidParam {
+                name: "env",
+                reason: format!("scripted references exist for spread and tag, not {other}"),
+            });
+        }
+    };
+    env.set_view(view_for(cfg, &EvalOverrides::default()))?;
+    Ok(env)
+}
+
+/// The scripted policies that apply to an environment.
+pub fn scripted_kinds(env: &str) -> Vec<ScriptedKind> {
+    let own = if env == "spread" {
+        ScriptedKind::GreedyAssign
+    } else {
+        ScriptedKind::ChaseNearest
+    };
+    vec![ScriptedKind::Random, ScriptedKind::Noop, own]
+}
+
+/// Greedy episodes of `policy` with the [`evaluate`] protocol (episode k reset with
+/// `seed0 + k`); episodes run `batch` at a time (MPE episodes all last the limit).
+pub fn evaluate_policy(
+    policy: &Policy,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed0: u64,
+    device: &Device,
+) -> Result<Scores, EnvError> {
+    let proto = mpe_env(cfg)?;
+    let spec = proto.spec().clone();
+    let graph = !cfg.has(Ablation::NoGraph);
+    let (r, d) = if graph {
+        (spec.max_rows, spec.feat_dim)
+    } else {
+        (1, spec.obs_dim)
+    };
+    let (n, na) = (spec.n_agents, spec.n_actions);
+    let dims = Dims {
+        rows: r,
+        feat: d,
+        actions: na,
+        critic: 0,
+        agents: n,
+    };
+    let batch = 50usize;
+    let mut s = Scores {
+        episodes,
+        ..Scores::default()
+    };
+    let (mut pol, mut col, mut cap_ep, mut cap) = (0.0, 0.0, 0.0, 0.0);
+    let (mut spread, mut tag) = (false, false);
+    let mut rows = vec![0.0f32; n * r * d];
+    let mut bits = vec![0u64; n * r];
+    let mut avail = vec![true; n * na];
+    let mut rew = vec![0.0f32; n];
+    let mut first = 0usize;
+    while first < episodes {
+        let k = batch.min(episodes - first);
+        let mut envs: Vec<MpeEnv> = (0..k)
+            .map(|j| {
+                let mut e = proto.clone();
+                e.reset(seed0.wrapping_add((first + j) as u64));
+                e
+            })
+            .collect();
+        while !envs[0].is_done() {
+            let (mut all_rows, mut all_allow, mut all_avail) = (
+                Vec::with_capacity(k * n * r * d),
+                Vec::with_capacity(k * n * r * r),
+                Vec::with_capacity(k * n * na),
+            );
+            for e in &mut envs {
+                if graph {
+                    e.entity_obs(&mut rows, &mut bits)?;
+                    for mask in &bits {
+                        all_allow.extend((0..r).map(|q| (mask >> q) & 1 == 1));
+                    }
+                } else {
+                    e.flat_obs(&mut rows)?;
+                    all_allow.extend(std::iter::repeat_n(true, n));
+                }
+                all_rows.extend_from_slice(&rows);
+                e.avail_actions(&mut avail)?;
+                all_avail.extend_from_slice(&avail);
+            }
+            let (o, a) = obs_tensors(all_rows, all_allow, k * n, &dims, device);
+            let q = to_vec(policy.forward(o, a));
+            for (j, e) in envs.iter_mut().enumerate() {
+                let acts: Vec<usize> = (0..n)
+                    .map(|i| {
+                        let b = j * n + i;
+                        let (qs, av) = (&q[b * na..(b + 1) * na], &all_avail[b * na..(b + 1) * na]);
+                        let mut best = None;
+                        for x in 0..na {
+                            if av[x] && best.is_none_or(|y: usize| qs[x] > qs[y]) {
+                                best = Some(x);
+                            }
+                        }
+                        best.unwrap_or(0)
+                    })
+                    .collect();
+                e.step_into(&acts, &mut rew)?;
+            }
+        }
+        for e in &envs {
+            let m = e.episode_metrics();
+            s.agent_return += m.mean_agent_return();
+            if let (Some(p), Some(c)) = (m.pol, m.collisions) {
+                spread = true;
+                pol += p;
+                col += c as f64;
+            }
+            if let Some(c) = m.captures {
+                tag = true;
+                cap += c as f64;
+                cap_ep += if c > 0 { 1.0 } else { 0.0 };
+            }
+        }
+        first += k;
+    }
+    let kf = episodes.max(1) as f64;
+    s.agent_return /= kf;
+    if spread {
+        s.pol = Some(pol / kf);
+        s.collisions = Some(col / kf);
+    }
+    if tag {
+        s.capture_rate = Some(cap_ep / kf);
+        s.captures = Some(cap / kf);
+    }
+    Ok(s)
+}
+
+/// One row of the comparison.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// `trained` or the scripted policy's name.
+    pub policy: String,
+    /// Mean per-agent (unshaped) return.
+    pub agent_return: f64,
+    /// Spread: POL.
+    pub pol: Option<f64>,
+    /// Spread: colliding pairs per episode.
+    pub collisions: Option<f64>,
+    /// Tag: share of episodes with at least one capture.
+    pub capture_rate: Option<f64>,
+    /// Tag: contacts per episode.
+    pub captures: Option<f64>,
+}
+
+impl Row {
+    fn new(policy: &str, s: &Scores) -> Self {
+        Row {
+            policy: policy.into(),
+            agent_return: s.agent_return,
+            pol: s.pol,
+            collisions: s.collisions,
+            capture_rate: s.capture_rate,
+            captures: s.captures,
+        }
+    }
+}
+
+/// The comparison: the trained policy, then every scripted policy, on episodes
+/// `seed0 .. seed0 + episodes`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Comparison {
+    /// Environment.
+    pub env: String,
+    /// Episodes per row.
+    pub episodes: usize,
+    /// First reset seed.
+    pub seed0: u64,
+    /// Rows.
+    pub rows: Vec<Row>,
+}
+
+/// Runs the comparison (scripted policies with policy seed 1, as `scripted_scores`).
+pub fn compare(
+    policy: &Policy,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed0: u64,
+    device: &Device,
+) -> Result<Comparison, EnvError> {
+    let mut rows = vec![Row::new(
+        "trained",
+        &evaluate_policy(policy, cfg, episodes, seed0, device)?,
+    )];
+    for kind in scripted_kinds(&cfg.env) {
+        let mut env = mpe_env(cfg)?;
+        let s = evaluate(&mut env, &mut ScriptedPolicy::new(kind, 1), episodes, seed0)?;
+        rows.push(Row::new(kind.name(), &s));
+    }
+    Ok(Comparison {
+        env: cfg.env.clone(),
+        episodes,
+        seed0,
+        rows,
+    })
+}
+
+impl std::fmt::Display for Comparison {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let o = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+        writeln!(
+            f,
+            "{} episodes per row, reset seeds {}..{}, greedy trained policy",
+            self.episodes,
+            self.seed0,
+            self.seed0 + self.episodes as u64 - 1
+        )?;
+        writeln!(
+            f,
+            "| {} | policy | per-agent return | POL | collisions/ep | capture rate | captures/ep |",
+            self.env
+        )?;
+        writeln!(f, "|---|---|---|---|---|---|---|")?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "| {} | {} | {:.2} | {} | {} | {} | {} |",
+                self.env,
+                r.policy,
+                r.agent_return,
+                o(r.pol),
+                o(r.collisions),
+                o(r.capture_rate),
+                o(r.captures)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// `agtrl compare-scripted`: loads a run's final model, runs [`compare`], prints the table
+/// and writes it as JSON (default `RUN/compare-scripted-ep<E>-s<S>.json`).
+pub fn run(
+    run_dir: &std::path::Path,
+    episodes: usize,
+    seed0: u64,
+    json: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if episodes == 0 {
+        anyhow::bail!("--episodes must be > 0");
+    }
+    let cfg = crate::run::load_config(run_dir)?;
+    let env = mpe_env(&cfg).context("cannot build the evaluation environment")?;
+    let rows = if cfg.has(Ablation::NoGraph) {
+        1
+    } else {
+        env.spec().max_rows
+    };
+    let model_path = run_dir.join(crate::run::files::MODEL);
+    let (pcfg, tensors) = crate::store::load_policy(&model_path, rows)?;
+    let device = crate::backend::device();
+    let policy = Policy::from_tensors(&pcfg, &tensors, &device)
+        .with_context(|| format!("{}", model_path.display()))?;
+    let c = compare(&policy, &cfg, episodes, seed0, &device)?;
+    print!("{c}");
+    let path = json
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or_else(|| run_dir.join(format!("compare-scripted-ep{episodes}-s{seed0}.json")));
+    crate::store::write_atomic(&path, serde_json::to_string_pretty(&c)?.as_bytes())?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
