@@ -7,7 +7,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::config::TrainConfig;
-use crate::inference::{EvalOverrides, EvalReport, build_envs, evaluate};
+use crate::inference::{
+    EpisodeSeeds, EvalOverrides, EvalReport, build_envs, evaluate, evaluate_seeded,
+};
 use crate::model::Policy;
 use crate::run::{self, files};
 use crate::store::{load_policy, write_atomic};
@@ -67,16 +69,6 @@ pub fn train(
     max_updates: Option<u64>,
     time_limit_min: Option<f64>,
 ) -> anyhow::Result<()> {
-    if let Some(bc) = &cfg.warm_start {
-        if cfg.env != "tag" || cfg.algo != "ppo" {
-            bail!(
-                "--warm-start chase needs --env tag and --algo ppo (got {} / {})",
-                cfg.env,
-                cfg.algo
-            );
-        }
-        bc.validate().map_err(anyhow::Error::msg)?;
-    }
     if cfg.algo.starts_with("vd") {
         return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
     }
@@ -108,23 +100,10 @@ pub fn train(
             if resume {
                 run::truncate_metrics(out, 0)?;
             }
-            let mut ppo = Ppo::new(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps)?;
-            if let Some(bc) = &cfg.warm_start {
-                let r = crate::bc::warm_start(&mut ppo, cfg, bc)?;
-                println!(
-                    "warm start ({} demonstration samples, {:.0} s): held-out agreement with {} {:.3} -> {:.3}",
-                    r.train_samples,
-                    r.wall_s,
-                    bc.teacher,
-                    r.heldout_agreement_before,
-                    r.heldout_agreement_after
-                );
-                write_atomic(
-                    &out.join(crate::bc::REPORT_FILE),
-                    serde_json::to_string_pretty(&r)?.as_bytes(),
-                )?;
-            }
-            (ppo, 0.0)
+            (
+                Ppo::new(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps)?,
+                0.0,
+            )
         }
     };
     let bar = if progress {
@@ -247,12 +226,14 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalReport) {
     }
 }
 
-/// `agtrl eval`.
+/// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
+/// scripted win-rate protocol of agtrl-env's SMAC tests) instead of a seed derived from `seed`.
 pub fn eval(
     run_dir: &Path,
     episodes: usize,
     ov: &EvalOverrides,
     seed: u64,
+    first_seed: Option<u64>,
     json: Option<&Path>,
 ) -> anyhow::Result<()> {
     if episodes == 0 {
@@ -280,11 +261,21 @@ pub fn eval(
     let device = crate::backend::device();
     let policy = Policy::from_tensors(&pcfg, &tensors, &device)
         .with_context(|| format!("{}", model_path.display()))?;
-    let report = evaluate(&policy, &mut envs, episodes, seed, &device, &cfg.env)?;
+    let seeds = match first_seed {
+        Some(s) => EpisodeSeeds::Consecutive(s),
+        None => EpisodeSeeds::Derived(seed),
+    };
+    let report = evaluate_seeded(&policy, &mut envs, episodes, seeds, &device, &cfg.env)?;
     print_report(run_dir, ov, &report);
     let path = match json {
         Some(p) => p.to_path_buf(),
-        None => run_dir.join(eval_name(ov, episodes, seed)),
+        None => {
+            let mut name = eval_name(ov, episodes, seed);
+            if let Some(s) = first_seed {
+                name = name.replacen(&format!("-s{seed}"), &format!("-seeds{s}"), 1);
+            }
+            run_dir.join(name)
+        }
     };
     write_eval(&path, run_dir, ov, &report)
 }

@@ -53,7 +53,6 @@ pub fn build_envs(
 ) -> Result<EnvBatch, agtrl_env::EnvError> {
     let opts = EnvOptions {
         n_agents: ov.agents.or(cfg.agents),
-        tag_shaping: cfg.tag_shaping,
         ..EnvOptions::default()
     };
     let view = view_for(cfg, ov);
@@ -96,6 +95,27 @@ pub fn success_name(env: &str) -> &'static str {
     }
 }
 
+/// How evaluation episode k is reset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EpisodeSeeds {
+    /// A seed derived from this seed, the copy and k (`agtrl eval --seed`).
+    Derived(u64),
+    /// Seed `start + k`: agtrl-env's scripted win-rate protocol
+    /// (`agtrl_env::smac::evaluate`, seeds 1000..1200), so a trained policy plays exactly
+    /// the scripted policies' episodes (`agtrl eval --episode-seeds 1000`).
+    Consecutive(u64),
+}
+
+impl EpisodeSeeds {
+    /// The reset seed of episode `k`, run on copy `env`.
+    pub fn seed(self, env: usize, k: u64) -> u64 {
+        match self {
+            EpisodeSeeds::Derived(s) => reset_seed(s ^ 0xE7A1, env, k),
+            EpisodeSeeds::Consecutive(start) => start.wrapping_add(k),
+        }
+    }
+}
+
 /// Runs `episodes` greedy (argmax Q over available actions) episodes of `policy` on `envs`,
 /// episode k reset with a seed derived from `seed` and k. Deterministic.
 pub fn evaluate(
@@ -106,13 +126,32 @@ pub fn evaluate(
     device: &Device,
     env_name: &str,
 ) -> Result<EvalReport, agtrl_env::EnvError> {
+    evaluate_seeded(
+        policy,
+        envs,
+        episodes,
+        EpisodeSeeds::Derived(seed),
+        device,
+        env_name,
+    )
+}
+
+/// [`evaluate`] with the episodes' reset seeds chosen by `seeds`.
+pub fn evaluate_seeded(
+    policy: &Policy,
+    envs: &mut EnvBatch,
+    episodes: usize,
+    seeds: EpisodeSeeds,
+    device: &Device,
+    env_name: &str,
+) -> Result<EvalReport, agtrl_env::EnvError> {
     let d = envs.dims;
     let n_envs = envs.len();
     let mut next = 0usize;
     let mut active = vec![false; n_envs];
     for (e, a) in active.iter_mut().enumerate() {
         if next < episodes {
-            envs.reset(e, reset_seed(seed ^ 0xE7A1, e, next as u64));
+            envs.reset(e, seeds.seed(e, next as u64));
             next += 1;
             *a = true;
         }
@@ -162,11 +201,11 @@ pub fn evaluate(
                 }
             }
             if next < episodes {
-                envs.reset(e, reset_seed(seed ^ 0xE7A1, e, next as u64));
+                envs.reset(e, seeds.seed(e, next as u64));
                 next += 1;
                 *act = true;
             } else {
-                envs.reset(e, reset_seed(seed ^ 0xE7A1, e, u64::MAX));
+                envs.reset(e, seeds.seed(e, u64::MAX));
                 *act = false;
             }
         }

@@ -1,0 +1,137 @@
+//! SMAC runs end to end, and `agtrl eval --episode-seeds START`: episode k reset with seed
+//! START + k, the protocol of agtrl-env's scripted win rates (`smac_winrates`, seeds
+//! 1000..1200), so a trained policy plays exactly the scripted policies' battles.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use agtrl_env::smac::{Battle, SmacConfig, SmacEnv};
+use agtrl_env::{MultiAgentEnv, StepStatus};
+use agtrl_train::inference::EpisodeSeeds;
+
+fn agtrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_agtrl"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("agtrl-smac-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    p
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn consecutive_seeds_are_start_plus_k_and_derived_ones_are_unchanged() {
+    let s = EpisodeSeeds::Consecutive(1000);
+    assert_eq!(s.seed(0, 0), 1000);
+    assert_eq!(s.seed(7, 0), 1000, "the copy does not matter");
+    assert_eq!(s.seed(3, 199), 1199);
+    // `agtrl eval --seed` keeps its derived seeds (copy- and episode-dependent).
+    let d = EpisodeSeeds::Derived(1);
+    assert_eq!(
+        d.seed(2, 5),
+        agtrl_train::training::reset_seed(1 ^ 0xE7A1, 2, 5)
+    );
+    assert_ne!(d.seed(0, 0), d.seed(1, 0));
+    assert_ne!(d.seed(0, 0), d.seed(0, 1));
+}
+
+/// The environment `agtrl` builds, reset with START + k, is the battle the scripted
+/// evaluator (`agtrl_env::smac::evaluate`) plays as episode k.
+#[test]
+fn smac_env_reset_with_the_protocol_seed_is_the_scripted_battle() {
+    let mut env = SmacEnv::new("5m_vs_6m", SmacConfig::default()).unwrap();
+    let mut scripted = Battle::by_name("5m_vs_6m", SmacConfig::default(), 0).unwrap();
+    for k in [0u64, 1, 57, 199] {
+        let seed = EpisodeSeeds::Consecutive(1000).seed(0, k);
+        env.reset(seed);
+        scripted.reset(1000 + k);
+        assert_eq!(env.battle().units(), scripted.units(), "episode {k}");
+        // Same actions ⇒ same trajectory (the stop action is always available).
+        let stop = vec![1usize; scripted.n_allies()];
+        let mut rewards = vec![0.0; scripted.n_allies()];
+        for _ in 0..5 {
+            let st: StepStatus = env.step_into(&stop, &mut rewards).unwrap();
+            let s = scripted.step(&stop).unwrap();
+            assert_eq!(rewards[0], s.reward);
+            assert_eq!(st.terminated, s.terminated);
+        }
+        assert_eq!(env.battle().units(), scripted.units(), "episode {k}");
+    }
+}
+
+#[test]
+fn eval_with_episode_seeds_is_deterministic_and_named_after_them() {
+    let out = tmp("eval-seeds");
+    let o = out.to_str().unwrap();
+    ok(&agtrl(&[
+        "train",
+        "--env",
+        "smac:5m_vs_6m",
+        "--steps",
+        "140",
+        "--seed",
+        "3",
+        "--out",
+        o,
+        "--n-envs",
+        "2",
+        "--rollout-len",
+        "70",
+        "--eval-episodes",
+        "0",
+        "--quiet",
+    ]));
+    let run = |start: &str, json: &str| -> serde_json::Value {
+        let path = out.join(json);
+        ok(&agtrl(&[
+            "eval",
+            "--run",
+            o,
+            "--episodes",
+            "6",
+            "--episode-seeds",
+            start,
+            "--json",
+            path.to_str().unwrap(),
+        ]));
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+    };
+    let a = run("1000", "a.json");
+    let b = run("1000", "b.json");
+    assert_eq!(a["episodes"], 6);
+    assert_eq!(a["success_name"], "win rate");
+    assert_eq!(a, b, "same episode seeds, same evaluation");
+    let r = a["mean_return"].as_f64().unwrap();
+    assert!(
+        (0.0..=20.0).contains(&r),
+        "SMAC returns are in [0, 20], got {r}"
+    );
+    // Without --json the file name records the protocol.
+    ok(&agtrl(&[
+        "eval",
+        "--run",
+        o,
+        "--episodes",
+        "3",
+        "--episode-seeds",
+        "1000",
+    ]));
+    assert!(out.join("eval-ep3-seeds1000.json").exists());
+    // Another start plays other battles (spawn jitter differs).
+    let c = run("5000", "c.json");
+    assert_eq!(c["episodes"], 6);
+    assert_ne!(c["mean_return"], a["mean_return"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
