@@ -69,6 +69,16 @@ pub fn train(
     max_updates: Option<u64>,
     time_limit_min: Option<f64>,
 ) -> anyhow::Result<()> {
+    if let Some(bc) = &cfg.warm_start {
+        if cfg.env != "tag" || cfg.algo != "ppo" {
+            bail!(
+                "--warm-start chase needs --env tag and --algo ppo (got {} / {})",
+                cfg.env,
+                cfg.algo
+            );
+        }
+        bc.validate().map_err(anyhow::Error::msg)?;
+    }
     if cfg.algo.starts_with("vd") {
         return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
     }
@@ -100,10 +110,23 @@ pub fn train(
             if resume {
                 run::truncate_metrics(out, 0)?;
             }
-            (
-                Ppo::new(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps)?,
-                0.0,
-            )
+            let mut ppo = Ppo::new(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps)?;
+            if let Some(bc) = &cfg.warm_start {
+                let r = crate::bc::warm_start(&mut ppo, cfg, bc)?;
+                println!(
+                    "warm start ({} demonstration samples, {:.0} s): held-out agreement with {} {:.3} -> {:.3}",
+                    r.train_samples,
+                    r.wall_s,
+                    bc.teacher,
+                    r.heldout_agreement_before,
+                    r.heldout_agreement_after
+                );
+                write_atomic(
+                    &out.join(crate::bc::REPORT_FILE),
+                    serde_json::to_string_pretty(&r)?.as_bytes(),
+                )?;
+            }
+            (ppo, 0.0)
         }
     };
     let bar = if progress {

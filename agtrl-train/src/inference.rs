@@ -53,6 +53,7 @@ pub fn build_envs(
 ) -> Result<EnvBatch, agtrl_env::EnvError> {
     let opts = EnvOptions {
         n_agents: ov.agents.or(cfg.agents),
+        tag_shaping: cfg.tag_shaping,
         ..EnvOptions::default()
     };
     let view = view_for(cfg, ov);

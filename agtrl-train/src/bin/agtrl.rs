@@ -34,6 +34,22 @@ enum Cmd {
     Train(Box<TrainArgs>),
     /// Greedy evaluation of a run's final model.
     Eval(EvalArgs),
+    /// MPE: the run's final model (greedy) next to the scripted policies on the same
+    /// episodes (reset seeds SEED..SEED+EPISODES-1, the `scripted_scores` protocol).
+    CompareScripted {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Episodes per policy.
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        /// First reset seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// JSON output (default: RUN/compare-scripted-ep<E>-s<S>.json).
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Draw a run's learning curves (curves.png).
     Plot {
         /// The run folder.
@@ -137,6 +153,25 @@ struct TrainArgs {
     /// Training-time communication dropout.
     #[arg(long)]
     dropout: Option<f32>,
+    /// Predator-Prey: distance-shaping coefficient of the predators' reward (mpe2's
+    /// `shape = True` is 0.1; 0 = off).
+    #[arg(long)]
+    tag_shaping: Option<f64>,
+    /// Warm start the actor by behaviour cloning a scripted teacher before PPO (tag: chase).
+    #[arg(long, value_parser = ["chase"])]
+    warm_start: Option<String>,
+    /// Warm start: demonstration episodes.
+    #[arg(long)]
+    bc_episodes: Option<usize>,
+    /// Warm start: epochs over the demonstrations.
+    #[arg(long)]
+    bc_epochs: Option<usize>,
+    /// Warm start: probability of executing a random action while recording.
+    #[arg(long)]
+    bc_noise: Option<f64>,
+    /// Warm start: Adam learning rate.
+    #[arg(long)]
+    bc_lr: Option<f64>,
     /// Checkpoint every N updates.
     #[arg(long)]
     checkpoint_every: Option<usize>,
@@ -274,6 +309,27 @@ fn main() -> ExitCode {
             if let Some(v) = a.dropout {
                 cfg.view.dropout = v;
             }
+            if let Some(v) = a.tag_shaping {
+                cfg.tag_shaping = Some(v);
+            }
+            if let Some(t) = a.warm_start {
+                let mut bc = agtrl_train::bc::BcConfig {
+                    teacher: t,
+                    ..Default::default()
+                };
+                bc.episodes = a.bc_episodes.unwrap_or(bc.episodes);
+                bc.epochs = a.bc_epochs.unwrap_or(bc.epochs);
+                bc.noise = a.bc_noise.unwrap_or(bc.noise);
+                bc.lr = a.bc_lr.unwrap_or(bc.lr);
+                cfg.warm_start = Some(bc);
+            } else if a.bc_episodes.is_some()
+                || a.bc_epochs.is_some()
+                || a.bc_noise.is_some()
+                || a.bc_lr.is_some()
+            {
+                eprintln!("error: --bc-episodes/--bc-epochs/--bc-noise/--bc-lr need --warm-start");
+                return ExitCode::FAILURE;
+            }
             if let Some(v) = a.checkpoint_every {
                 cfg.checkpoint_every = v;
             }
@@ -305,6 +361,12 @@ fn main() -> ExitCode {
                 a.json.as_deref(),
             )
         }
+        Cmd::CompareScripted {
+            run,
+            episodes,
+            seed,
+            json,
+        } => agtrl_train::compare::run(&run, episodes, seed, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
         Cmd::BenchBackend { iters, minibatch } => cli::bench_backend(iters, minibatch),
