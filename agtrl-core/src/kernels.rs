@@ -64,13 +64,67 @@ fn dot_bytes(bytes: &[u8], x: &[f32]) -> f32 {
 /// `[out.len(), x.len()]` (PyTorch's `[out, in]`).
 pub fn linear(x: &[f32], w: LeF32<'_>, bias: LeF32<'_>, out: &mut [f32]) {
     if let (Some(wf), Some(bf), false) = (w.as_f32s(), bias.as_f32s(), x.is_empty()) {
+        #[cfg(target_arch = "arm")]
         for ((o, row), b) in out.iter_mut().zip(wf.chunks_exact(x.len())).zip(bf) {
             *o = b + dot_f32(row, x);
         }
+        #[cfg(not(target_arch = "arm"))]
+        linear_grouped(x, wf, bf, out);
         return;
     }
     for ((o, row), b) in out.iter_mut().zip(w.rows(x.len())).zip(bias.iter()) {
         *o = b + dot(row, x);
+    }
+}
+
+/// Outputs per [`lane_sums`] call in [`linear_grouped`].
+#[cfg(not(target_arch = "arm"))]
+const GROUP: usize = 16;
+
+/// [`linear`] over native f32 weights for SIMD targets: the lane sums of up to [`GROUP`]
+/// outputs come from one out-of-line [`lane_sums`] call, then each output is reduced exactly as
+/// [`dot_f32`] does (same operations in the same order, so the same bits).
+///
+/// Why not [`dot_f32`] per output, as on Arm: when LLVM sees the loop and the final
+/// `(a0 + a1) + (a2 + a3)` in one function, its SLP vectoriser packs the accumulators as
+/// `(a0, a2)` / `(a1, a3)` to suit the reduction and shuffles every product inside the loop
+/// (x86-64 baseline: 10.5 instructions per 4 MACs, against 9 for session 1's byte loop). With the
+/// reduction out of sight the loop is two loads, `mulps`, `addps` per 4 MACs.
+#[cfg(not(target_arch = "arm"))]
+fn linear_grouped(x: &[f32], w: &[f32], bias: &[f32], out: &mut [f32]) {
+    let k = x.len();
+    let mut parts = [([0.0f32; 4], 0.0f32); GROUP];
+    for ((o, wg), bg) in out
+        .chunks_mut(GROUP)
+        .zip(w.chunks(GROUP * k))
+        .zip(bias.chunks(GROUP))
+    {
+        lane_sums(x, wg, &mut parts);
+        for ((o, (a, tail)), b) in o.iter_mut().zip(parts.iter()).zip(bg) {
+            *o = b + ((a[0] + a[1]) + (a[2] + a[3]) + tail);
+        }
+    }
+}
+
+/// For each row of `w` (`x.len()` columns; at most `parts.len()` rows): the four lane sums
+/// and the tail sum of [`dot_f32`], unreduced. Out of line on purpose (see [`linear_grouped`]).
+#[cfg(not(target_arch = "arm"))]
+#[inline(never)]
+fn lane_sums(x: &[f32], w: &[f32], parts: &mut [([f32; 4], f32)]) {
+    let (xq, xt) = x.as_chunks::<4>();
+    for (p, row) in parts.iter_mut().zip(w.chunks_exact(x.len().max(1))) {
+        let (wq, wt) = row.as_chunks::<4>();
+        let mut acc = [0.0f32; 4];
+        for (wc, xc) in wq.iter().zip(xq) {
+            for ((a, wv), xv) in acc.iter_mut().zip(wc).zip(xc) {
+                *a += wv * xv;
+            }
+        }
+        let mut tail = 0.0f32;
+        for (wv, xv) in wt.iter().zip(xt) {
+            tail += wv * xv;
+        }
+        *p = (acc, tail);
     }
 }
 
