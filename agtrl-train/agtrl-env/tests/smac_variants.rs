@@ -1,0 +1,191 @@
+//! Stronger hand-written variants of the scripted policy on 5m_vs_6m, on the scripted
+//! win-rate protocol (200 episodes, seeds 1000..1200, default focus-fire opponent): how far
+//! from a win the marine map is on this simulator. Printed by
+//! `cargo test --release -p agtrl-env --test smac_variants -- --ignored --nocapture`;
+//! the numbers are in agtrl-train's README ("SMAC 5m_vs_6m").
+
+use agtrl_env::smac::scripted::move_towards;
+use agtrl_env::smac::{
+    Battle, RetreatPolicy, Scenario, ScriptedPolicy, SmacConfig, SmacPolicy, WinStats, evaluate,
+};
+
+/// First attack action (SMAC: 0 no-op, 1 stop, 2–5 moves, 6 + j attack enemy j).
+const ATTACK0: usize = 6;
+
+/// The centroid of the living enemies.
+fn enemy_centroid(b: &Battle) -> Option<(f32, f32)> {
+    let (mut x, mut y, mut n) = (0.0, 0.0, 0.0);
+    for e in b.units()[b.n_allies()..].iter().filter(|e| e.alive) {
+        (x, y, n) = (x + e.x, y + e.y, n + 1.0);
+    }
+    (n > 0.0).then(|| (x / n, y / n))
+}
+
+/// The move that steps agent `i` away from (cx, cy), if one is available.
+fn away(b: &Battle, i: usize, (cx, cy): (f32, f32)) -> Option<usize> {
+    let u = &b.units()[i];
+    move_towards(b, i, 2.0 * u.x - cx, 2.0 * u.y - cy)
+}
+
+/// Focus fire without overkill: agents whose weapon is ready first, each on the weakest
+/// enemy within reach that the shots already planned this step do not kill; then the
+/// scripted policy's moves. `retreat_hp > 0`: an agent below that health whose weapon is
+/// cooling down steps away from the enemy.
+struct NoOverkill {
+    retreat_hp: f32,
+}
+
+impl SmacPolicy for NoOverkill {
+    fn act(&mut self, b: &Battle, actions: &mut [usize]) {
+        ScriptedPolicy.act(b, actions);
+        let (u, na) = (b.units(), b.n_allies());
+        let mut planned = vec![0.0f32; b.n_enemies()];
+        let mut order: Vec<usize> = (0..na).filter(|&i| u[i].alive).collect();
+        order.sort_by(|&a, &c| u[a].cooldown.total_cmp(&u[c].cooldown));
+        for &i in &order {
+            let best = (0..b.n_enemies())
+                .filter(|&j| {
+                    let e = &u[na + j];
+                    e.alive
+                        && b.action_available(i, ATTACK0 + j)
+                        && u[i].in_attack_range(e)
+                        && e.hp - planned[j] > 0.0
+                })
+                .min_by(|&j, &k| {
+                    (u[na + j].hp - planned[j]).total_cmp(&(u[na + k].hp - planned[k]))
+                });
+            if let Some(j) = best {
+                actions[i] = ATTACK0 + j;
+                if u[i].cooldown < 0.5 {
+                    planned[j] += u[i].stats.damage;
+                }
+            }
+        }
+        if self.retreat_hp > 0.0
+            && let Some(c) = enemy_centroid(b)
+        {
+            for i in order {
+                if u[i].hp < self.retreat_hp
+                    && u[i].cooldown > 0.1
+                    && let Some(a) = away(b, i, c)
+                {
+                    actions[i] = a;
+                }
+            }
+        }
+    }
+}
+
+/// Stutter-step: [`NoOverkill`], but an agent whose weapon needs more than `ready`
+/// seconds steps away from the enemy.
+struct Kite {
+    ready: f32,
+}
+
+impl SmacPolicy for Kite {
+    fn act(&mut self, b: &Battle, actions: &mut [usize]) {
+        NoOverkill { retreat_hp: 0.0 }.act(b, actions);
+        let Some(c) = enemy_centroid(b) else { return };
+        for (i, slot) in actions.iter_mut().enumerate() {
+            let u = &b.units()[i];
+            if u.alive
+                && u.cooldown > self.ready
+                && let Some(a) = away(b, i, c)
+            {
+                *slot = a;
+            }
+        }
+    }
+}
+
+/// Hold the ground: [`NoOverkill`], but an agent with no enemy within reach stops
+/// instead of walking in (the enemy has to come to us).
+struct Hold;
+
+impl SmacPolicy for Hold {
+    fn act(&mut self, b: &Battle, actions: &mut [usize]) {
+        NoOverkill { retreat_hp: 0.0 }.act(b, actions);
+        let (u, na) = (b.units(), b.n_allies());
+        for (i, slot) in actions.iter_mut().enumerate() {
+            let in_reach = u[na..].iter().any(|e| e.alive && u[i].in_attack_range(e));
+            if u[i].alive && !in_reach {
+                *slot = 1;
+            }
+        }
+    }
+}
+
+fn run(policy: &mut dyn SmacPolicy) -> WinStats {
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    evaluate(sc, SmacConfig::default(), policy, 200, 1000).unwrap()
+}
+
+#[test]
+fn no_overkill_focus_fire_deals_more_damage_than_the_scripted_policy() {
+    // 40 of the protocol's episodes: enough to separate the two (measured on 200: 6.98 vs
+    // 6.72), and every action the variants pick is available (evaluate errors otherwise).
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    let s = evaluate(sc, SmacConfig::default(), &mut ScriptedPolicy, 40, 1000).unwrap();
+    let v = evaluate(
+        sc,
+        SmacConfig::default(),
+        &mut NoOverkill { retreat_hp: 0.0 },
+        40,
+        1000,
+    )
+    .unwrap();
+    assert!(
+        v.mean_return > s.mean_return,
+        "no-overkill {} vs scripted {}",
+        v.mean_return,
+        s.mean_return
+    );
+    for p in [
+        &mut NoOverkill { retreat_hp: 20.0 } as &mut dyn SmacPolicy,
+        &mut Kite { ready: 0.3 },
+        &mut Hold,
+    ] {
+        let r = evaluate(sc, SmacConfig::default(), p, 10, 1000).unwrap();
+        assert_eq!(r.episodes, 10);
+    }
+}
+
+#[test]
+#[ignore = "prints the variants' table (README, SMAC 5m_vs_6m)"]
+fn variant_table() {
+    println!("5m_vs_6m, opponent FocusFire, 200 episodes, seeds 1000..1200");
+    println!("| policy | win rate | return | mean steps |");
+    println!("|---|---|---|---|");
+    let mut rows: Vec<(String, Box<dyn SmacPolicy>)> = vec![
+        ("scripted focus fire".into(), Box::new(ScriptedPolicy)),
+        ("retreat".into(), Box::new(RetreatPolicy::default())),
+        (
+            "no-overkill focus fire".into(),
+            Box::new(NoOverkill { retreat_hp: 0.0 }),
+        ),
+    ];
+    for hp in [10.0, 20.0, 30.0] {
+        rows.push((
+            format!("no-overkill, retreat below {hp} hp"),
+            Box::new(NoOverkill { retreat_hp: hp }),
+        ));
+    }
+    for ready in [0.1, 0.3, 0.5] {
+        rows.push((
+            format!("stutter-step (fire if ready within {ready} s)"),
+            Box::new(Kite { ready }),
+        ));
+    }
+    rows.push(("hold the ground".into(), Box::new(Hold)));
+    for (name, mut p) in rows {
+        let s = run(p.as_mut());
+        println!(
+            "| {name} | {:.3} ({}/{}) | {:.2} | {:.1} |",
+            s.win_rate(),
+            s.wins,
+            s.episodes,
+            s.mean_return,
+            s.mean_steps
+        );
+    }
+}
