@@ -6,7 +6,7 @@
 //! (checked at step time, [`crate::error::StepError::ScratchTooSmall`] /
 //! [`crate::error::StepError::TooManyRows`]). Its size is exactly
 //! `4 · (3·R·H + 3·H + FFN + R + 2·A)` bytes plus the int8 path's buffers
-//! ([`crate::quant::Int8Scratch`], `⌈2·(5·R·H + 2·FFN)⌉₄ + 4·H` bytes: 16-bit activation codes),
+//! ([`crate::quant::Int8Scratch`], `⌈2·(5·R·H + 4·FFN)⌉₄ + 4·H` bytes: 16-bit activation codes),
 //! see [`Scratch::SIZE_BYTES`].
 
 /// Activation buffers for up to `R` rows, hidden `H`, FFN width `FFN` and `A` actions.

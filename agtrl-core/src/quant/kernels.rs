@@ -256,7 +256,178 @@ fn tile11<T: Lanes>(x: [&[T]; 1], w: [&[u8]; 1], k: usize, acc: &mut [[i32; 1]; 
     acc[0][0] = tail_dot(x0t, w0t, a);
 }
 
+/// One output channel's `(multiplier, shift)` prepared once per kernel call, so that the rows
+/// of that channel pay only the arithmetic: the same result as
+/// [`multiply_by_quantized_multiplier`] for every input, computed with one 64-bit multiply-add
+/// and one shift instead of two roundings.
+///
+/// For a rounding right shift `r >= 1` (and `multiplier >= 0`, what the loader admits) the two
+/// roundings of TFLite's double-rounding requantization fold into one floor division:
+/// `t = floor((x·m + 2^30) / 2^31)` (the doubling high multiply: its nudge and truncation are
+/// exactly this floor) and `RDP(t, r) = floor((t + 2^(r-1) - [t < 0]) / 2^r)`, so the result
+/// is `floor((x·m + 2^30 + (2^(r-1) - [t < 0])·2^31) / 2^(31+r))`; `[t < 0]` may be replaced by
+/// `[x < 0]` because when they differ `t = 0` and the correction cannot change the quotient.
+/// A negative multiplier (never in a validated model) takes the reference function.
+#[derive(Clone, Copy, Debug)]
+struct Requant {
+    multiplier: i32,
+    shift: i32,
+    left: u32,
+    right: u32,
+    /// `2^30 + 2^(right-1)·2^31`.
+    offset: i64,
+}
+
+impl Requant {
+    #[inline(always)]
+    fn new(multiplier: i32, shift: i32) -> Self {
+        let left = shift.clamp(0, 31) as u32;
+        let right = if shift < 0 { shift.wrapping_neg() } else { 0 }.clamp(0, 31) as u32;
+        let half = if right > 0 { 1i64 << (right - 1) } else { 0 };
+        Self {
+            multiplier,
+            shift,
+            left,
+            right,
+            offset: (1i64 << 30) + (half << 31),
+        }
+    }
+
+    #[inline(always)]
+    fn apply(self, acc: i32) -> i32 {
+        if self.multiplier < 0 {
+            return multiply_by_quantized_multiplier(acc, self.multiplier, self.shift);
+        }
+        let x = acc.wrapping_shl(self.left);
+        let p = i64::from(x) * i64::from(self.multiplier) + self.offset;
+        if self.right == 0 {
+            (p >> 31) as i32
+        } else {
+            let p = p + (i64::from(x >> 31) << 31);
+            ((p >> 32) as i32) >> (self.right - 1)
+        }
+    }
+}
+
+/// Where a requantizing kernel call writes: output channel `c` of row `r` goes to
+/// `buf[r * stride + (c - channels.start)]` as `clamp(y + zero_point, lo, hi)`.
+#[derive(Debug)]
+pub struct OutCodes<'b> {
+    /// Destination codes.
+    pub buf: &'b mut [i16],
+    /// Row stride of `buf`.
+    pub stride: usize,
+    /// Added to every requantized value (the activation point's zero point).
+    pub zero_point: i32,
+    /// Lower clamp (the point's smallest code, or its zero point for a fused ReLU).
+    pub lo: i32,
+    /// Upper clamp (the point's largest code).
+    pub hi: i32,
+}
+
+impl OutCodes<'_> {
+    #[inline(always)]
+    fn put(&mut self, r: usize, col: usize, y: i32) {
+        let v = y.saturating_add(self.zero_point).max(self.lo).min(self.hi) as i16;
+        if let Some(slot) = self.buf.get_mut(r * self.stride + col) {
+            *slot = v;
+        }
+    }
+}
+
+/// Four rows × one channel over whole chunks of four (the fast path of
+/// [`LinearQ::requant_i16`]): each weight word is split once and feeds four rows; four
+/// accumulators, five pointers and the split pair fit the M4's registers without spilling.
+#[inline(always)]
+fn tile41_chunks(x: [&[[i16; 4]]; 4], w: &[[u8; 4]], acc: [i32; 4]) -> [i32; 4] {
+    let [mut a0, mut a1, mut a2, mut a3] = acc;
+    let [x0, x1, x2, x3] = x;
+    for ((((x0, x1), x2), x3), w) in x0.iter().zip(x1).zip(x2).zip(x3).zip(w) {
+        let w = <i16 as Lanes>::w(w);
+        a0 = mac4(<i16 as Lanes>::x(x0), w, a0);
+        a1 = mac4(<i16 as Lanes>::x(x1), w, a1);
+        a2 = mac4(<i16 as Lanes>::x(x2), w, a2);
+        a3 = mac4(<i16 as Lanes>::x(x3), w, a3);
+    }
+    [a0, a1, a2, a3]
+}
+
+/// One row × one channel over whole chunks.
+#[inline(always)]
+fn tile11_chunks(x: &[[i16; 4]], w: &[[u8; 4]], acc: i32) -> i32 {
+    x.iter().zip(w).fold(acc, |a, (x, w)| {
+        mac4(<i16 as Lanes>::x(x), <i16 as Lanes>::w(w), a)
+    })
+}
+
 impl LinearQ<'_> {
+    /// `rows` int16 input rows (`rows × in_features`, row-major) through channels `channels` of
+    /// this layer, requantized (per-channel multiplier and shift, the point's zero point, the
+    /// clamp) straight into `out`: for every `(r, c)` the code
+    /// `clamp(rescale(acc(r, c), c) + zero_point, lo, hi)` that [`LinearQ::for_each_acc_i16`]
+    /// followed by [`LinearQ::rescale`] gives, bit for bit.
+    ///
+    /// When `in_features` is a multiple of 4 and every tensor is long enough (always, on a
+    /// validated model) the work runs channel by channel as 4-row tiles over whole words, with
+    /// each channel's bias and requantization read once per call instead of once per output;
+    /// otherwise it
+    /// falls back to the general tile walk. Processes `min(rows, input.len() / in_features)`
+    /// rows; outputs that fall outside `out.buf` are dropped.
+    pub fn requant_i16(
+        &self,
+        input: &[i16],
+        rows: usize,
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+    ) {
+        let k = self.in_features;
+        let end = channels.end.min(self.out_features);
+        let c0 = channels.start;
+        let rows = rows.min(input.len().checked_div(k).unwrap_or(0));
+        let k4 = k / 4;
+        let fast = k > 0
+            && k.is_multiple_of(4)
+            && self.weights.len() >= end * k
+            && self.bias.len() >= end
+            && self.requant.len() >= 2 * end;
+        let (xs, _) = input.get(..rows * k).unwrap_or(&[]).as_chunks::<4>();
+        let (ws, _) = self
+            .weights
+            .0
+            .get(..end * k)
+            .unwrap_or(&[])
+            .as_chunks::<4>();
+        if !fast || c0 >= end {
+            let (lin, c0) = (*self, c0);
+            self.tiles(input, rows, channels, |r, c, acc| {
+                out.put(r, c - c0, lin.rescale(acc, c));
+            });
+            return;
+        }
+        for c in c0..end {
+            let b = self.bias.get(c);
+            let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+            let w = ws.get(c * k4..(c + 1) * k4).unwrap_or(&[]);
+            let col = c - c0;
+            let mut quads = xs.chunks_exact(4 * k4);
+            let mut r = 0;
+            for quad in &mut quads {
+                let (x01, x23) = quad.split_at(2 * k4);
+                let (x0, x1) = x01.split_at(k4);
+                let (x2, x3) = x23.split_at(k4);
+                let acc = tile41_chunks([x0, x1, x2, x3], w, [b; 4]);
+                for (i, a) in acc.into_iter().enumerate() {
+                    out.put(r + i, col, q.apply(a));
+                }
+                r += 4;
+            }
+            for x in quads.remainder().chunks_exact(k4) {
+                out.put(r, col, q.apply(tile11_chunks(x, w, b)));
+                r += 1;
+            }
+        }
+    }
+
     /// The int32 accumulator of output channel `c` for one input row: `bias[c] + Σ_k x[k] w[c][k]`.
     ///
     /// `x` must hold `in_features` values (a shorter row is treated as zero-padded). Wrapping
@@ -448,6 +619,102 @@ mod tests {
     /// The low 32 bits of the crate's SplitMix64 stream: enough for test inputs.
     fn next(s: &mut crate::rng::Rng) -> u32 {
         s.next_u64() as u32
+    }
+
+    /// The folded requantization equals the reference double rounding for every shift the
+    /// loader admits and beyond (out-of-range shifts, zero, negative and `i32::MIN`
+    /// multipliers), on random and extreme accumulators.
+    #[test]
+    fn requant_equals_the_reference() {
+        let mut s = crate::rng::Rng::new(3);
+        let extremes = [
+            0,
+            1,
+            -1,
+            2,
+            -2,
+            i32::MAX,
+            i32::MIN,
+            i32::MAX - 1,
+            i32::MIN + 1,
+        ];
+        for shift in (-40..=40).chain([i32::MIN, i32::MAX]) {
+            for t in 0..4000 {
+                let m = match t % 8 {
+                    0 => 0,
+                    1 => i32::MIN,
+                    2 => -(next(&mut s) as i32 >> 1).abs(),
+                    3 => 1 << 30,
+                    4 => i32::MAX,
+                    _ => (1 << 30) | (next(&mut s) as i32 & 0x3FFF_FFFF),
+                };
+                let acc = match t % 5 {
+                    0 => extremes[(t / 5) % extremes.len()],
+                    1 => next(&mut s) as i32 >> (next(&mut s) % 31),
+                    _ => next(&mut s) as i32,
+                };
+                assert_eq!(
+                    Requant::new(m, shift).apply(acc),
+                    multiply_by_quantized_multiplier(acc, m, shift),
+                    "acc {acc} m {m} shift {shift}"
+                );
+            }
+        }
+    }
+
+    /// `requant_i16` writes exactly `clamp(rescale(acc) + zp, lo, hi)` of the accumulator walk,
+    /// on the fast path (in_features a multiple of 4) and the fallback, for odd row and channel
+    /// counts and channel windows, and leaves every other slot alone.
+    #[test]
+    fn requant_i16_equals_accumulate_then_rescale() {
+        let mut s = crate::rng::Rng::new(2);
+        for rows in 1..6 {
+            for k in [3, 4, 8, 9, 32] {
+                for n in 1..7 {
+                    let w: std::vec::Vec<u8> = (0..n * k).map(|_| next(&mut s) as u8).collect();
+                    let b: std::vec::Vec<u8> = (0..n)
+                        .flat_map(|_| (next(&mut s) as i32 >> 12).to_le_bytes())
+                        .collect();
+                    let rq: std::vec::Vec<u8> = (0..n)
+                        .flat_map(|_| {
+                            let m = (1 << 30) | (next(&mut s) as i32 & 0x3FFF_FFFF);
+                            let shift = (next(&mut s) % 24) as i32 - 20;
+                            [m, shift]
+                        })
+                        .flat_map(i32::to_le_bytes)
+                        .collect();
+                    let lin = LinearQ {
+                        in_features: k,
+                        out_features: n,
+                        weights: I8s(&w),
+                        bias: LeI32s(&b),
+                        requant: LeI32s(&rq),
+                    };
+                    let x: std::vec::Vec<i16> =
+                        (0..rows * k).map(|_| next(&mut s) as i16).collect();
+                    for (lo, hi, zp) in [(-32768, 32767, 0), (0, 32767, 0), (-3, 127, -3)] {
+                        for ch in [0..n, 1..n, 0..n.saturating_sub(1)] {
+                            let stride = n + 1;
+                            let mut buf = std::vec![i16::MIN; rows * stride];
+                            let mut out = OutCodes {
+                                buf: &mut buf,
+                                stride,
+                                zero_point: zp,
+                                lo,
+                                hi,
+                            };
+                            lin.requant_i16(&x, rows, ch.clone(), &mut out);
+                            let mut want = std::vec![i16::MIN; rows * stride];
+                            lin.for_each_acc_i16(&x, rows, ch.clone(), |r, c, acc| {
+                                let y = lin.rescale(acc, c).saturating_add(zp).clamp(lo, hi);
+                                want[r * stride + c - ch.start] = y as i16;
+                            });
+                            assert_eq!(buf, want, "rows {rows} k {k} n {n} {ch:?}");
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// Every (rows, in, out) shape up to odd sizes and tails: the tiled accumulators equal the

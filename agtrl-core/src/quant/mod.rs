@@ -41,7 +41,7 @@ pub use fixed::{
     multiply_by_quantized_multiplier_64, quantize_multiplier, rounding_divide_by_pot,
     saturating_rounding_doubling_high_mul,
 };
-pub use kernels::{I8s, LeI32s, LinearQ};
+pub use kernels::{I8s, LeI32s, LinearQ, OutCodes};
 pub use model::{
     ActPoint, I16s, Int8Scratch, LayerPoint, LeI64s, LinearSite, QModel, QTensor, QuantLoadError,
     ScaleProblem, ScratchShortfall,

@@ -34,7 +34,7 @@ use core::ops::Range;
 use super::fixed::{
     ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, quantize_multiplier,
 };
-use super::kernels::{I8s, LeI32s, LinearQ};
+use super::kernels::{I8s, LeI32s, LinearQ, OutCodes};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
 use crate::format::{Container, DType, LayerTensor, LeF32, Shape, TensorKey, TensorView};
@@ -1095,12 +1095,12 @@ impl<'a> QModel<'a> {
                 h,
                 row_f32,
             );
-            // 4. FFN: relu(linear1) → the FFN buffer, linear2 → `v`, two rows at a time (so
-            // the kernel's 2-row tiles reuse every weight word).
+            // 4. FFN: relu(linear1) → the FFN buffer, linear2 → `v`, FFN_ROWS rows at a time
+            // (so the kernel's 4-row tiles reuse every weight word).
             let (a_fh, a_fo) = (pt(LayerPoint::FfnHidden), pt(LayerPoint::FfnOut));
             let f = cfg.ffn;
-            for r in (0..out_rows).step_by(2) {
-                let n = (out_rows - r).min(2);
+            for r in (0..out_rows).step_by(FFN_ROWS) {
+                let n = (out_rows - r).min(FFN_ROWS);
                 let n1 = k.get(r * h..(r + n) * h).unwrap_or(&[]);
                 linear_rows(&layer.linear1.linear, n1, n, 0..f, (ffn, f), a_fh, true);
                 let out = v.get_mut(r * h..(r + n) * h).unwrap_or(&mut []);
@@ -1162,7 +1162,6 @@ pub fn for_each_acc_i16_reference(
 
 /// in_proj: one int8-weight linear with three output points (query, key, value) written to
 /// three buffers; queries only for the first `q_rows` rows, keys and values for all `rows`.
-/// When every row needs its query, one kernel call covers all `3H` channels.
 fn in_proj(
     lin: &LinearQ<'_>,
     x: &[i16],
@@ -1171,24 +1170,16 @@ fn in_proj(
     [q, k, v]: [&mut [i16]; 3],
     acts: [ActQuant; 3],
 ) {
-    let mut sink = |r: usize, c: usize, acc: i32| {
-        let part = c / h.max(1);
-        let (dst, a) = match part {
-            0 => (&mut *q, acts[0]),
-            1 => (&mut *k, acts[1]),
-            _ => (&mut *v, acts[2]),
-        };
-        set(
-            dst,
-            r * h + (c - part * h),
-            store(lin.rescale(acc, c), a, false),
+    for (part, (dst, a, n)) in [(q, acts[0], q_rows), (k, acts[1], rows), (v, acts[2], rows)]
+        .into_iter()
+        .enumerate()
+    {
+        lin.requant_i16(
+            x,
+            n,
+            part * h..(part + 1) * h,
+            &mut out_codes(dst, h, a, false),
         );
-    };
-    if q_rows == rows {
-        lin.for_each_acc_i16(x, rows, 0..3 * h, &mut sink);
-    } else {
-        lin.for_each_acc_i16(x, q_rows, 0..h, &mut sink);
-        lin.for_each_acc_i16(x, rows, h..3 * h, &mut sink);
     }
 }
 
@@ -1204,14 +1195,19 @@ fn linear_rows(
     a: ActQuant,
     relu: bool,
 ) {
-    let c0 = channels.start;
-    lin.for_each_acc_i16(input, rows, channels, |r, c, acc| {
-        set(
-            out,
-            r * stride + (c - c0),
-            store(lin.rescale(acc, c), a, relu),
-        );
-    });
+    lin.requant_i16(input, rows, channels, &mut out_codes(out, stride, a, relu));
+}
+
+/// The kernel's view of an output buffer at activation point `a`: the point's zero point and
+/// code range (from below the zero point after a ReLU), as [`store`] clamps.
+fn out_codes(buf: &mut [i16], stride: usize, a: ActQuant, relu: bool) -> OutCodes<'_> {
+    OutCodes {
+        buf,
+        stride,
+        zero_point: a.zero_point,
+        lo: if relu { a.zero_point } else { a.qmin() },
+        hi: a.qmax(),
+    }
 }
 
 /// A requantized value plus the point's zero point, clamped to its code range (and from below
@@ -1374,11 +1370,14 @@ pub enum ScratchShortfall {
     },
 }
 
+/// Rows of the FFN buffer: the FFN runs this many rows per kernel call, the kernel's row tile.
+pub const FFN_ROWS: usize = 4;
+
 /// Caller-owned buffers of one int8-weight step, sized by const generics: `R` rows, `H` hidden,
 /// `F` FFN width (also `>= feat_dim`: the quantized input row is staged in the FFN buffer, which
-/// holds two rows so the FFN runs two rows per kernel call). Activation codes are `i16` (16-bit
-/// points, and 8-bit points widened). `size_of` is `2·(5·R·H + 2·F) + 4·H` bytes
-/// ([`Int8Scratch::SIZE_BYTES`]; R = 16, H = 32, F = 64: 5 504 bytes).
+/// holds [`FFN_ROWS`] rows so the FFN runs that many rows per kernel call). Activation codes are
+/// `i16` (16-bit points, and 8-bit points widened). `size_of` is `2·(5·R·H + 4·F) + 4·H` bytes
+/// ([`Int8Scratch::SIZE_BYTES`]; R = 16, H = 32, F = 64: 5 760 bytes).
 #[derive(Clone, Debug)]
 pub struct Int8Scratch<const R: usize, const H: usize, const F: usize> {
     x: [[i16; H]; R],
@@ -1386,14 +1385,14 @@ pub struct Int8Scratch<const R: usize, const H: usize, const F: usize> {
     k: [[i16; H]; R],
     v: [[i16; H]; R],
     ctx: [[i16; H]; R],
-    ffn: [[i16; F]; 2],
+    ffn: [[i16; F]; FFN_ROWS],
     row_f32: [f32; H],
 }
 
 impl<const R: usize, const H: usize, const F: usize> Int8Scratch<R, H, F> {
-    /// `size_of::<Self>()`: `⌈2·(5·R·H + 2·F)⌉₄ + 4·H` bytes (the i16 buffers rounded up to the
+    /// `size_of::<Self>()`: `⌈2·(5·R·H + 4·F)⌉₄ + 4·H` bytes (the i16 buffers rounded up to the
     /// f32 row's alignment).
-    pub const SIZE_BYTES: usize = (2 * (5 * R * H + 2 * F)).div_ceil(4) * 4 + 4 * H;
+    pub const SIZE_BYTES: usize = (2 * (5 * R * H + FFN_ROWS * F)).div_ceil(4) * 4 + 4 * H;
 
     /// Zeroed buffers.
     pub const fn new() -> Self {
@@ -1403,7 +1402,7 @@ impl<const R: usize, const H: usize, const F: usize> Int8Scratch<R, H, F> {
             k: [[0; H]; R],
             v: [[0; H]; R],
             ctx: [[0; H]; R],
-            ffn: [[0; F]; 2],
+            ffn: [[0; F]; FFN_ROWS],
             row_f32: [0.0; H],
         }
     }
