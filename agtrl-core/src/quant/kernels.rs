@@ -261,20 +261,21 @@ fn tile11<T: Lanes>(x: [&[T]; 1], w: [&[u8]; 1], k: usize, acc: &mut [[i32; 1]; 
 /// [`multiply_by_quantized_multiplier`] for every input, computed with one 64-bit multiply-add
 /// and one shift instead of two roundings.
 ///
-/// For a rounding right shift `r >= 1` (and `multiplier >= 0`, what the loader admits) the two
-/// roundings of TFLite's double-rounding requantization fold into one floor division:
-/// `t = floor((x·m + 2^30) / 2^31)` (the doubling high multiply: its nudge and truncation are
-/// exactly this floor) and `RDP(t, r) = floor((t + 2^(r-1) - [t < 0]) / 2^r)`, so the result
-/// is `floor((x·m + 2^30 + (2^(r-1) - [t < 0])·2^31) / 2^(31+r))`; `[t < 0]` may be replaced by
-/// `[x < 0]` because when they differ `t = 0` and the correction cannot change the quotient.
-/// A negative multiplier (never in a validated model) takes the reference function.
+/// With `x = acc << left` and `p = x·m + 2^30`, TFLite's doubling high multiply is exactly
+/// `t = floor(p / 2^31)` (its nudge and truncation toward zero come to this floor) and its
+/// rounding right shift by `r >= 1` is `RDP(t, r) = floor((t + 2^(r-1) - [t < 0]) / 2^r)`, so
+/// the two roundings fold into one floor division:
+/// `floor((p + (2^(r-1) - [p < 0])·2^31) / 2^(31+r))` (`[t < 0] = [p < 0]`). For `r = 0` the
+/// result is `t`. The one input where `t` does not fit an `i32` (`x = m = i32::MIN`, which
+/// TFLite saturates) is never produced by a validated model; `m = i32::MIN` takes the reference
+/// function.
 #[derive(Clone, Copy, Debug)]
 struct Requant {
     multiplier: i32,
     shift: i32,
     left: u32,
     right: u32,
-    /// `2^30 + 2^(right-1)·2^31`.
+    /// `2^30 + 2^(right-1)·2^31` (`2^30` when `right = 0`).
     offset: i64,
 }
 
@@ -293,18 +294,36 @@ impl Requant {
         }
     }
 
+    /// The reference double rounding.
+    #[inline(always)]
+    fn apply_reference(self, acc: i32) -> i32 {
+        multiply_by_quantized_multiplier(acc, self.multiplier, self.shift)
+    }
+
+    /// `right = 0` (multiplier not `i32::MIN`).
+    #[inline(always)]
+    fn apply_left(self, acc: i32) -> i32 {
+        let x = acc.wrapping_shl(self.left);
+        ((i64::from(x) * i64::from(self.multiplier) + (1i64 << 30)) >> 31) as i32
+    }
+
+    /// `right >= 1` (then `left = 0`; multiplier not `i32::MIN`).
+    #[inline(always)]
+    fn apply_right(self, acc: i32) -> i32 {
+        let xm = i64::from(acc) * i64::from(self.multiplier);
+        let neg = (xm + (1i64 << 30)) >> 63;
+        let p = xm + self.offset + (neg << 31);
+        ((p >> 32) as i32) >> (self.right - 1)
+    }
+
     #[inline(always)]
     fn apply(self, acc: i32) -> i32 {
-        if self.multiplier < 0 {
-            return multiply_by_quantized_multiplier(acc, self.multiplier, self.shift);
-        }
-        let x = acc.wrapping_shl(self.left);
-        let p = i64::from(x) * i64::from(self.multiplier) + self.offset;
-        if self.right == 0 {
-            (p >> 31) as i32
+        if self.multiplier == i32::MIN {
+            self.apply_reference(acc)
+        } else if self.right == 0 {
+            self.apply_left(acc)
         } else {
-            let p = p + (i64::from(x >> 31) << 31);
-            ((p >> 32) as i32) >> (self.right - 1)
+            self.apply_right(acc)
         }
     }
 }
@@ -350,6 +369,74 @@ fn tile41_chunks(x: [&[[i16; 4]]; 4], w: &[[u8; 4]], acc: [i32; 4]) -> [i32; 4] 
         a3 = mac4(<i16 as Lanes>::x(x3), w, a3);
     }
     [a0, a1, a2, a3]
+}
+
+/// Four rows × one channel, `K4` chunks of four per row known at compile time: the row
+/// offsets become immediates, so one activation pointer serves all four rows.
+#[inline(always)]
+fn tile41_fixed<const K4: usize>(x: [&[[i16; 4]; K4]; 4], w: &[[u8; 4]; K4], b: i32) -> [i32; 4] {
+    let [x0, x1, x2, x3] = x;
+    let mut a = [b; 4];
+    for ((((x0, x1), x2), x3), w) in x0.iter().zip(x1).zip(x2).zip(x3).zip(w) {
+        let w = <i16 as Lanes>::w(w);
+        a[0] = mac4(<i16 as Lanes>::x(x0), w, a[0]);
+        a[1] = mac4(<i16 as Lanes>::x(x1), w, a[1]);
+        a[2] = mac4(<i16 as Lanes>::x(x2), w, a[2]);
+        a[3] = mac4(<i16 as Lanes>::x(x3), w, a[3]);
+    }
+    a
+}
+
+/// Rows of one channel accumulated before they are requantized and stored together.
+const BLOCK: usize = 16;
+
+/// Requantizes and stores the accumulators of rows `r0..r0 + acc.len()` of one output column:
+/// the channel's requantization kind and the clamp are chosen once, outside the row loop.
+#[inline(always)]
+fn store_column(acc: &[i32], q: Requant, out: &mut OutCodes<'_>, r0: usize, col: usize) {
+    let stride = out.stride.max(1);
+    let (zp, lo, hi) = (out.zero_point, out.lo, out.hi);
+    let Some(buf) = out.buf.get_mut(r0 * stride + col..) else {
+        return;
+    };
+    let slots = buf.iter_mut().step_by(stride);
+    #[inline(always)]
+    fn run<'s>(
+        acc: &[i32],
+        slots: impl Iterator<Item = &'s mut i16>,
+        rescale: impl Fn(i32) -> i32,
+        clamp: impl Fn(i32) -> i32,
+    ) {
+        for (slot, a) in slots.zip(acc) {
+            *slot = clamp(rescale(*a)) as i16;
+        }
+    }
+    #[inline(always)]
+    fn with_clamp<'s>(
+        acc: &[i32],
+        slots: impl Iterator<Item = &'s mut i16>,
+        rescale: impl Fn(i32) -> i32,
+        (zp, lo, hi): (i32, i32, i32),
+    ) {
+        // The common 16-bit points (zero point 0): SSAT / USAT on the M4.
+        if zp == 0 && lo == -32768 && hi == 32767 {
+            run(acc, slots, rescale, |y| y.clamp(-32768, 32767));
+        } else if zp == 0 && lo == 0 && hi == 32767 {
+            run(acc, slots, rescale, |y| y.clamp(0, 32767));
+        } else {
+            run(acc, slots, rescale, |y| {
+                y.saturating_add(zp).max(lo).min(hi)
+            });
+        }
+    }
+    let cl = (zp, lo, hi);
+    if q.multiplier == i32::MIN {
+        with_clamp(acc, slots, |a| q.apply_reference(a), cl);
+    } else if q.right == 0 {
+        with_clamp(acc, slots, |a| q.apply_left(a), cl);
+    } else {
+        with_clamp(acc, slots, |a| q.apply_right(a), cl);
+    }
 }
 
 /// One row × one channel over whole chunks.
@@ -404,7 +491,62 @@ impl LinearQ<'_> {
             });
             return;
         }
-        for c in c0..end {
+        match k4 {
+            8 => self.requant_fixed::<8>(xs, ws, c0..end, out),
+            16 => self.requant_fixed::<16>(xs, ws, c0..end, out),
+            _ => self.requant_any(xs, ws, k4, c0..end, out),
+        }
+    }
+
+    /// The fast path of [`LinearQ::requant_i16`] for `in_features = 4·K4`: per channel, blocks
+    /// of [`BLOCK`] rows are accumulated (4-row tiles, then single rows) and then requantized
+    /// and stored by [`store_column`].
+    fn requant_fixed<const K4: usize>(
+        &self,
+        xs: &[[i16; 4]],
+        ws: &[[u8; 4]],
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+    ) {
+        let (xrows, _) = xs.as_chunks::<K4>();
+        let (wrows, _) = ws.as_chunks::<K4>();
+        let c0 = channels.start;
+        for c in channels {
+            let Some(w) = wrows.get(c) else {
+                return;
+            };
+            let b = self.bias.get(c);
+            let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+            let mut r = 0;
+            for blk in xrows.chunks(BLOCK) {
+                let mut acc = [0i32; BLOCK];
+                let mut quads = blk.chunks_exact(4);
+                for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
+                    if let [x0, x1, x2, x3] = quad {
+                        *a = tile41_fixed([x0, x1, x2, x3], w, b);
+                    }
+                }
+                let done = blk.len() - quads.remainder().len();
+                for (x, a) in quads.remainder().iter().zip(acc.iter_mut().skip(done)) {
+                    *a = tile11_chunks(x, w, b);
+                }
+                store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
+                r += blk.len();
+            }
+        }
+    }
+
+    /// The fast path of [`LinearQ::requant_i16`] for any `in_features = 4·k4`.
+    fn requant_any(
+        &self,
+        xs: &[[i16; 4]],
+        ws: &[[u8; 4]],
+        k4: usize,
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+    ) {
+        let c0 = channels.start;
+        for c in channels {
             let b = self.bias.get(c);
             let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
             let w = ws.get(c * k4..(c + 1) * k4).unwrap_or(&[]);
@@ -663,13 +805,14 @@ mod tests {
     }
 
     /// `requant_i16` writes exactly `clamp(rescale(acc) + zp, lo, hi)` of the accumulator walk,
-    /// on the fast path (in_features a multiple of 4) and the fallback, for odd row and channel
-    /// counts and channel windows, and leaves every other slot alone.
+    /// on the fast paths (in_features 32 and 64, other multiples of 4) and the fallback, for odd
+    /// row and channel counts, more rows than one accumulator block, channel windows, and leaves
+    /// every other slot alone.
     #[test]
     fn requant_i16_equals_accumulate_then_rescale() {
         let mut s = crate::rng::Rng::new(2);
-        for rows in 1..6 {
-            for k in [3, 4, 8, 9, 32] {
+        for rows in [1, 2, 3, 4, 5, 17, 22] {
+            for k in [3, 4, 8, 9, 32, 64] {
                 for n in 1..7 {
                     let w: std::vec::Vec<u8> = (0..n * k).map(|_| next(&mut s) as u8).collect();
                     let b: std::vec::Vec<u8> = (0..n)
