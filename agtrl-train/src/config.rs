@@ -207,6 +207,10 @@ pub struct TrainConfig {
     /// [`crate::bc`].
     #[serde(default)]
     pub warm_start: Option<crate::bc::BcConfig>,
+    /// SMAC: enemy-id columns in the entity view (`agtrl_env::smac::SmacEnv::set_enemy_ids`),
+    /// so the policy can tell which attack action hits which enemy row; off by default.
+    #[serde(default)]
+    pub smac_enemy_ids: bool,
 }
 
 impl TrainConfig {
@@ -242,6 +246,7 @@ impl TrainConfig {
             final_eval_episodes: 100,
             tag_shaping: None,
             warm_start: None,
+            smac_enemy_ids: false,
         }
     }
 

@@ -54,6 +54,7 @@ pub fn build_envs(
     let opts = EnvOptions {
         n_agents: ov.agents.or(cfg.agents),
         tag_shaping: cfg.tag_shaping,
+        smac_enemy_ids: cfg.smac_enemy_ids.then_some(true),
         ..EnvOptions::default()
     };
     let view = view_for(cfg, ov);

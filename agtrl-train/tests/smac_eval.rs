@@ -135,3 +135,83 @@ fn eval_with_episode_seeds_is_deterministic_and_named_after_them() {
     assert_ne!(c["mean_return"], a["mean_return"]);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
+    let out = tmp("enemy-ids");
+    let o = out.to_str().unwrap();
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--env",
+            "smac:5m_vs_6m",
+            "--steps",
+            "140",
+            "--seed",
+            "4",
+            "--out",
+            o,
+            "--n-envs",
+            "2",
+            "--rollout-len",
+            "70",
+            "--eval-episodes",
+            "2",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        agtrl(&args)
+    };
+    ok(&train(&["--smac-enemy-ids"]));
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["smac_enemy_ids"], true);
+    // The policy reads 20 features + 6 enemy ids + 2 role flags per row.
+    let (pcfg, _) =
+        agtrl_train::store::load_policy(&out.join("model.safetensors"), 11).expect("model");
+    assert_eq!(pcfg.feat_dim, 28);
+    ok(&agtrl(&[
+        "eval",
+        "--run",
+        o,
+        "--episodes",
+        "2",
+        "--episode-seeds",
+        "1000",
+    ]));
+    // Without the ids the environment gives 22 columns: a clear error, not a panic.
+    let mut cfg_off = cfg.clone();
+    cfg_off["smac_enemy_ids"] = serde_json::Value::Bool(false);
+    std::fs::write(out.join("config.json"), cfg_off.to_string()).unwrap();
+    let e = agtrl(&["eval", "--run", o, "--episodes", "2"]);
+    assert!(!e.status.success());
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(err.contains("features per row"), "{err}");
+    // A config written before the option existed still loads (ids off).
+    let mut old = cfg.clone();
+    old.as_object_mut().unwrap().remove("smac_enemy_ids");
+    std::fs::write(out.join("config.json"), old.to_string()).unwrap();
+    let c = agtrl_train::run::load_config(&out).unwrap();
+    assert!(!c.smac_enemy_ids);
+    // Only SMAC has enemy ids.
+    let bad = tmp("enemy-ids-spread");
+    let e = agtrl(&[
+        "train",
+        "--env",
+        "spread",
+        "--steps",
+        "50",
+        "--out",
+        bad.to_str().unwrap(),
+        "--smac-enemy-ids",
+        "--quiet",
+    ]);
+    assert!(!e.status.success());
+    assert!(
+        String::from_utf8_lossy(&e.stderr).contains("enemy ids"),
+        "{}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&bad);
+}

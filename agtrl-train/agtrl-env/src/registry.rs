@@ -21,6 +21,9 @@ pub struct EnvOptions {
     pub episode_limit: Option<usize>,
     /// Tag: distance-shaping coefficient (see [`MpeEnv::set_tag_shaping`]); default 0, off.
     pub tag_shaping: Option<f64>,
+    /// SMAC: enemy-id columns in the entity view (see
+    /// [`SmacEnv::set_enemy_ids`](crate::smac::SmacEnv::set_enemy_ids)); default off.
+    pub smac_enemy_ids: Option<bool>,
 }
 
 /// Build the environment called `name`: `spread`, `tag` or `smac:<scenario>`.
@@ -33,6 +36,12 @@ pub struct EnvOptions {
 /// # Ok::<(), agtrl_env::EnvError>(())
 /// ```
 pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
+    if opts.smac_enemy_ids.is_some() && !name.starts_with("smac:") {
+        return Err(EnvError::InvalidParam {
+            name: "smac_enemy_ids",
+            reason: format!("only the smac:<scenario> environments have enemy ids, not {name}"),
+        });
+    }
     match name {
         "spread" => {
             if opts.tag_shaping.is_some() {
@@ -88,8 +97,9 @@ fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv 
             reason: format!("not configurable for smac:{scenario} (the map fixes it)"),
         });
     }
-    Ok(Box::new(crate::smac::SmacEnv::new(
-        scenario,
-        crate::smac::SmacConfig::default(),
-    )?))
+    let mut env = crate::smac::SmacEnv::new(scenario, crate::smac::SmacConfig::default())?;
+    if let Some(on) = opts.smac_enemy_ids {
+        env.set_enemy_ids(on)?;
+    }
+    Ok(Box::new(env))
 }

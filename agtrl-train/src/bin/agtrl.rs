@@ -157,6 +157,10 @@ struct TrainArgs {
     /// `shape = True` is 0.1; 0 = off).
     #[arg(long)]
     tag_shaping: Option<f64>,
+    /// SMAC: one-hot enemy-index columns on enemy rows, so the policy can tell which
+    /// attack action hits which enemy it sees (off by default).
+    #[arg(long)]
+    smac_enemy_ids: bool,
     /// Warm start the actor by behaviour cloning a scripted teacher before PPO (tag: chase).
     #[arg(long, value_parser = ["chase"])]
     warm_start: Option<String>,
@@ -312,6 +316,7 @@ fn main() -> ExitCode {
             if let Some(v) = a.tag_shaping {
                 cfg.tag_shaping = Some(v);
             }
+            cfg.smac_enemy_ids = a.smac_enemy_ids;
             if let Some(t) = a.warm_start {
                 let mut bc = agtrl_train::bc::BcConfig {
                     teacher: t,

@@ -14,6 +14,12 @@
 //! `max_rows` nearest first. A dead agent gets only its (all-zero-health) self row.
 //! Dropout draws come from a stream derived from the reset seed and the step, so they
 //! do not depend on how often the view is asked for.
+//!
+//! **Enemy ids** (off by default, [`SmacEnv::set_enemy_ids`]): `n_enemies` more columns
+//! `enemy_0 ..`, a one-hot of the enemy's index on enemy rows (zero on other rows). The
+//! policy's action `6 + j` attacks enemy j, but rows are sorted by distance and carry no
+//! index, so without these columns a policy that reads only the rows cannot tell which
+//! attack action hits which enemy it sees.
 
 use agtrl_core::graph::{CommGraph, GraphConfig, GraphMode, heading_from_velocity};
 use agtrl_core::obs::{FLAG_COLUMNS, MAX_ROWS, ObsBuilder, RoleFlags};
@@ -34,6 +40,8 @@ use crate::{
 pub const SMAC_RADIUS: f32 = 15.0;
 /// Largest team the entity view supports (27m_vs_30m has 27).
 pub const MAX_AGENTS: usize = 32;
+/// Most enemies [`SmacEnv::set_enemy_ids`] supports (27m_vs_30m has 30).
+pub const MAX_ENEMY_IDS: usize = 32;
 
 type Graph = CommGraph<MAX_AGENTS, { MAX_AGENTS - 1 }>;
 
@@ -54,6 +62,7 @@ pub struct SmacEnv {
     graph_step: Option<usize>,
     pos: Vec<[f32; 2]>,
     headings: Vec<f32>,
+    enemy_ids: bool,
 }
 
 impl SmacEnv {
@@ -105,6 +114,7 @@ impl SmacEnv {
             graph_step: None,
             pos: Vec::with_capacity(n),
             headings: Vec::with_capacity(n),
+            enemy_ids: false,
         };
         env.set_view(ObsView::with_radius(SMAC_RADIUS))?;
         Ok(env)
@@ -125,6 +135,35 @@ impl SmacEnv {
     /// The flat observation and state layout.
     pub fn layout(&self) -> &Layout {
         &self.layout
+    }
+
+    /// Switch the enemy-id columns of the entity view on or off (module docs): with them,
+    /// `base_feat_dim` = [`ENTITY_FEAT_DIM`] + `n_enemies` and the extra columns are named
+    /// `enemy_0`, `enemy_1`, ... More than [`MAX_ENEMY_IDS`] enemies is
+    /// [`EnvError::InvalidParam`] (nothing changes).
+    pub fn set_enemy_ids(&mut self, on: bool) -> Result<(), EnvError> {
+        let ne = self.battle.n_enemies();
+        if on && ne > MAX_ENEMY_IDS {
+            return Err(EnvError::InvalidParam {
+                name: "enemy_ids",
+                reason: format!("{ne} enemies, at most {MAX_ENEMY_IDS} ids are supported"),
+            });
+        }
+        self.enemy_ids = on;
+        let mut names: Vec<String> = ENTITY_FEATURES.iter().map(|s| s.to_string()).collect();
+        if on {
+            names.extend((0..ne).map(|j| format!("enemy_{j}")));
+        }
+        self.spec.base_feat_dim = names.len();
+        self.spec.feature_names = names;
+        self.spec.feat_dim = self.spec.base_feat_dim + FLAG_COLUMNS;
+        self.graph_step = None;
+        Ok(())
+    }
+
+    /// Whether the entity view has the enemy-id columns.
+    pub fn enemy_ids(&self) -> bool {
+        self.enemy_ids
     }
 
     fn dropout_rng(&self) -> Rng {
@@ -265,7 +304,7 @@ impl MultiAgentEnv for SmacEnv {
         }
         self.view = view;
         self.spec.max_rows = rows;
-        self.spec.feat_dim = ENTITY_FEAT_DIM + FLAG_COLUMNS;
+        self.spec.feat_dim = self.spec.base_feat_dim + FLAG_COLUMNS;
         self.graph_step = None;
         Ok(())
     }
@@ -289,17 +328,19 @@ impl MultiAgentEnv for SmacEnv {
             edges: graph.edge_count(),
             rows_cut: 0,
         };
-        let mut feat = [0.0f32; ENTITY_FEAT_DIM];
+        let mut feat_buf = [0.0f32; ENTITY_FEAT_DIM + MAX_ENEMY_IDS];
+        let feat = &mut feat_buf[..self.spec.base_feat_dim];
+        let ids = self.enemy_ids;
         for (i, (rows_i, allow_i)) in rows
             .chunks_exact_mut(r * f)
             .zip(allow.chunks_exact_mut(r))
             .enumerate()
         {
             let me = &units[i];
-            entity_row_into(battle, i, i, &mut feat);
+            entity_row_into(battle, i, i, feat);
             feat[0] = (me.x - MAP_WIDTH / 2.0) / SIGHT_RANGE;
             feat[1] = (me.y - MAP_HEIGHT / 2.0) / SIGHT_RANGE;
-            let mut b = ObsBuilder::new(rows_i, allow_i, f, flags, i, [me.x, me.y], &feat)
+            let mut b = ObsBuilder::new(rows_i, allow_i, f, flags, i, [me.x, me.y], feat)
                 .map_err(view_error)?;
             if me.alive {
                 for &j in graph.neighbours(i) {
@@ -308,13 +349,16 @@ impl MultiAgentEnv for SmacEnv {
                     if !o.alive {
                         continue;
                     }
-                    entity_row_into(battle, i, j, &mut feat);
-                    b.push_teammate(j, [o.x, o.y], &feat).map_err(view_error)?;
+                    entity_row_into(battle, i, j, feat);
+                    b.push_teammate(j, [o.x, o.y], feat).map_err(view_error)?;
                 }
                 for (e, eu) in units.iter().enumerate().skip(na) {
                     if enemy_visible(battle, i, e) {
-                        entity_row_into(battle, i, e, &mut feat);
-                        b.push_entity([eu.x, eu.y], &feat).map_err(view_error)?;
+                        entity_row_into(battle, i, e, feat);
+                        if ids {
+                            feat[ENTITY_FEAT_DIM + e - na] = 1.0;
+                        }
+                        b.push_entity([eu.x, eu.y], feat).map_err(view_error)?;
                     }
                 }
             }
