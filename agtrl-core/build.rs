@@ -1,10 +1,11 @@
 //! Sets `cfg(agtrl_dsp)` on targets with the Armv7E-M DSP extension (`SXTB16`, `SMLAD`), for
-//! `quant::dsp`. Stable Rust does not report `target_feature = "dsp"` (ARM target features
-//! are unstable), so the target name decides: every `thumbv7em-*` target has the extension.
-//! A nightly compiler that does report the feature (e.g. a Cortex-M33 with
-//! `-C target-feature=+dsp`) also enables it.
+//! `quant::dsp`, and `cfg(agtrl_soft_float)` on Arm targets without hardware float. Stable Rust
+//! does not report `target_feature = "dsp"` (ARM target features are unstable), so the target
+//! name decides: every `thumbv7em-*` target has the extension. A nightly compiler that does
+//! report the feature (e.g. a Cortex-M33 with `-C target-feature=+dsp`) also enables it.
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(agtrl_dsp)");
+    println!("cargo::rustc-check-cfg=cfg(agtrl_soft_float)");
     println!("cargo::rerun-if-changed=build.rs");
     let target = std::env::var("TARGET").unwrap_or_default();
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
@@ -12,5 +13,11 @@ fn main() {
     let dsp_feature = arch == "arm" && features.split(',').any(|f| f == "dsp");
     if target.starts_with("thumbv7em") || dsp_feature {
         println!("cargo::rustc-cfg=agtrl_dsp");
+    }
+    // Arm without a hardware-float ABI (thumbv6m-none-eabi, thumbv7em-none-eabi, ...): f32
+    // arithmetic is soft-float calls, so `quant::fixed::round_to_i32` keeps `libm::roundf`
+    // (integer bit manipulation) instead of its convert-and-compare form (same results).
+    if arch == "arm" && !target.ends_with("eabihf") {
+        println!("cargo::rustc-cfg=agtrl_soft_float");
     }
 }

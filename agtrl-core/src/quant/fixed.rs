@@ -88,6 +88,39 @@ pub fn multiply_by_quantized_multiplier_64(x: i64, multiplier: i32, shift: i32) 
     result.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 
+/// `x as f32` (round to nearest, ties to even), converting through `i32` when `x` fits: the
+/// same value (both conversions round the same integer once), but on a Cortex-M4F one `VCVT`
+/// instead of the soft-float `__aeabi_l2f` (~37 instructions).
+#[inline(always)]
+pub fn i64_to_f32(x: i64) -> f32 {
+    match i32::try_from(x) {
+        Ok(v) => v as f32,
+        Err(_) => x as f32,
+    }
+}
+
+/// `libm::roundf(v) as i32` (round half away from zero) for `|v| <= 65536`; `v` is first
+/// clamped to `±65536` and NaN gives `0`. Computed as the truncation plus a correction from the
+/// exact fractional part (`v - trunc(v)` is exact in f32 below `2^23`): a few instructions
+/// instead of `roundf`'s bit manipulation, the same integer.
+#[inline(always)]
+pub fn round_to_i32(v: f32) -> i32 {
+    #[cfg(not(agtrl_soft_float))]
+    {
+        let v = v.clamp(-65536.0, 65536.0);
+        let t = v as i32;
+        let f = v - t as f32;
+        t + i32::from(f >= 0.5) - i32::from(f <= -0.5)
+    }
+    // Soft float (no FPU): `roundf` is integer code, cheaper than three float calls.
+    #[cfg(agtrl_soft_float)]
+    {
+        let r = libm::roundf(v);
+        let r = if r.is_nan() { 0.0 } else { r };
+        r.clamp(-65536.0, 65536.0) as i32
+    }
+}
+
 /// A real multiplier in the form TFLite stores it: `real ≈ multiplier / 2^31 * 2^shift`,
 /// with `multiplier` in `[2^30, 2^31)` (or `0` for a real multiplier of zero).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -183,5 +216,68 @@ impl QuantizedMultiplier {
     /// The real number this pair stands for (`multiplier / 2^31 * 2^shift`).
     pub fn to_f64(self) -> f64 {
         f64::from(self.multiplier) / (1u64 << 31) as f64 * libm::exp2(f64::from(self.shift))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    /// `round_to_i32` equals `roundf` then the clamp on ties, near-ties, the clamp edges,
+    /// NaN, infinities and a dense random sweep.
+    #[test]
+    fn round_to_i32_equals_roundf() {
+        let reference = |v: f32| {
+            let r = libm::roundf(v);
+            let r = if r.is_nan() { 0.0 } else { r };
+            r.clamp(-65536.0, 65536.0) as i32
+        };
+        let mut s = crate::rng::Rng::new(11);
+        let mut vals = std::vec::Vec::new();
+        for i in -70000i32..70000 {
+            let h = i as f32 * 0.5;
+            vals.extend([
+                h,
+                f32::from_bits(h.to_bits() + 1),
+                f32::from_bits(h.to_bits().wrapping_sub(1)),
+            ]);
+        }
+        for _ in 0..200_000 {
+            let u = (s.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+            vals.push((u * 2.0 - 1.0) * 70000.0);
+            vals.push(f32::from_bits(s.next_u64() as u32));
+        }
+        vals.extend([
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            65536.5,
+            -65536.5,
+        ]);
+        for v in vals {
+            assert_eq!(round_to_i32(v), reference(v), "{v:e} ({:#x})", v.to_bits());
+        }
+    }
+
+    /// `i64_to_f32` equals the direct conversion across and beyond the `i32` range.
+    #[test]
+    fn i64_to_f32_equals_the_cast() {
+        let mut s = crate::rng::Rng::new(12);
+        for i in 0..200_000u32 {
+            let x = (s.next_u64() as i64) >> (i % 64);
+            assert_eq!(i64_to_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+        }
+        for x in [
+            i64::from(i32::MAX),
+            i64::from(i32::MIN),
+            i64::from(i32::MAX) + 1,
+            i64::MIN,
+            i64::MAX,
+        ] {
+            assert_eq!(i64_to_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+        }
     }
 }

@@ -37,8 +37,8 @@ pub mod kernels;
 pub mod model;
 
 pub use fixed::{
-    MultiplierError, QuantizedMultiplier, multiply_by_quantized_multiplier,
-    multiply_by_quantized_multiplier_64, quantize_multiplier, rounding_divide_by_pot,
+    MultiplierError, QuantizedMultiplier, i64_to_f32, multiply_by_quantized_multiplier,
+    multiply_by_quantized_multiplier_64, quantize_multiplier, round_to_i32, rounding_divide_by_pot,
     saturating_rounding_doubling_high_mul,
 };
 pub use kernels::{I8s, LeI32s, LinearQ, OutCodes};
@@ -191,10 +191,8 @@ impl ActQuant {
     /// `clamp(round(x / scale) + zero_point, qmin, qmax)`; NaN maps to the zero point.
     #[inline]
     pub fn quantize(self, x: f32) -> i32 {
-        let r = libm::roundf(x / self.scale);
-        let r = if r.is_nan() { 0.0 } else { r };
-        // Clamp in f32 first so the integer conversion is exact and saturating.
-        let q = r.clamp(-65536.0, 65536.0) as i32 + self.zero_point;
+        // `roundf`, clamped to ±65536 first so the integer conversion is exact ([`round_to_i32`]).
+        let q = fixed::round_to_i32(x / self.scale) + self.zero_point;
         q.clamp(self.qmin(), self.qmax())
     }
 

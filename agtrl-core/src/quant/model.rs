@@ -32,7 +32,8 @@ use core::fmt;
 use core::ops::Range;
 
 use super::fixed::{
-    ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, quantize_multiplier,
+    ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, i64_to_f32,
+    quantize_multiplier, round_to_i32,
 };
 use super::kernels::{I8s, LeI32s, LinearQ, OutCodes};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
@@ -431,11 +432,18 @@ impl QEmbed<'_> {
     #[inline]
     pub fn accumulate(&self, x: &[i16], c: usize) -> i64 {
         let k = self.in_features;
-        let mut acc = self.bias.get(c);
-        for (i, xi) in x.iter().enumerate().take(k) {
-            acc += i64::from(*xi) * i64::from(self.weights.get(c * k + i));
-        }
-        acc
+        let row = self
+            .weights
+            .0
+            .get(2 * c * k..2 * (c + 1) * k)
+            .unwrap_or(&[]);
+        let (w, _) = row.as_chunks::<2>();
+        x.iter()
+            .take(k)
+            .zip(w)
+            .fold(self.bias.get(c), |acc, (xi, wi)| {
+                acc + i64::from(*xi) * i64::from(i16::from_le_bytes(*wi))
+            })
     }
 }
 
@@ -985,7 +993,7 @@ impl<'a> QModel<'a> {
                 );
                 set(x, r * h + c, store(y, a_emb, true));
                 if let Some(slot) = res.as_mut().and_then(|row| row.get_mut(c)) {
-                    *slot = (acc as f32 * (a_in.scale * emb.w_scale.at(c))).max(0.0);
+                    *slot = (i64_to_f32(acc) * (a_in.scale * emb.w_scale.at(c))).max(0.0);
                 }
             }
         }
@@ -1060,7 +1068,7 @@ impl<'a> QModel<'a> {
                                         acc += i64::from(i32::from(*a) - a_q.zero_point)
                                             * i64::from(i32::from(*b) - a_k.zero_point);
                                     }
-                                    acc as f32 * alpha
+                                    i64_to_f32(acc) * alpha
                                 },
                                 &mut z,
                                 &mut probs,
@@ -1219,7 +1227,7 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
 }
 
 /// Attention probabilities of one query row as Q15 integers: `probs[j] = round(p_j × 2^15)` for
-/// allowed keys `j`, exactly `0` for blocked ones. Softmax in f32 (max-subtracted, `libm::expf`,
+/// allowed keys `j`, exactly `0` for blocked ones (entries `j >= rows` are left as they are). Softmax in f32 (max-subtracted, `libm::expf`,
 /// keys in ascending order), or `1/n` for uniform attention.
 fn attention_probs(
     mask: u64,
@@ -1229,7 +1237,10 @@ fn attention_probs(
     z: &mut [f32; MAX_ROWS],
     probs: &mut [i32; MAX_ROWS],
 ) {
-    probs.fill(0);
+    // Only the first `rows` entries are read (here and by the caller's `p·v`).
+    for p in probs.iter_mut().take(rows) {
+        *p = 0;
+    }
     let n = mask.count_ones();
     if n == 0 {
         return;
@@ -1259,7 +1270,8 @@ fn attention_probs(
     }
     for (j, (pj, zj)) in probs.iter_mut().zip(z.iter()).enumerate().take(rows) {
         if mask >> j & 1 == 1 {
-            *pj = libm::roundf(zj / sum * PROB_ONE as f32) as i32;
+            // In [0, 2^15]: `round_to_i32` is `roundf` there.
+            *pj = round_to_i32(zj / sum * PROB_ONE as f32);
         }
     }
 }
