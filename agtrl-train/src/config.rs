@@ -199,7 +199,9 @@ pub struct TrainConfig {
     /// Greedy evaluation episodes at the end of training.
     pub final_eval_episodes: usize,
     /// Predator-Prey: distance-shaping coefficient of the predators' training reward
-    /// (`agtrl_env::mpe::MpeEnv::set_tag_shaping`; `None`/0 = unshaped, mpe2's default).
+    /// (`agtrl_env::mpe::MpeEnv::set_tag_shaping`; `None`/0 = unshaped, mpe2's default;
+    /// [`Self::default_tag_shaping`] for new runs). Missing in a config.json = unshaped, as
+    /// the runs from before this field were trained.
     /// Evaluation reports the unshaped return and the capture rate either way.
     #[serde(default)]
     pub tag_shaping: Option<f64>,
@@ -226,6 +228,14 @@ impl TrainConfig {
         }
     }
 
+    /// The training reward's distance shaping `agtrl train` uses by default: 0.1 (mpe2's
+    /// `shape = True`) for Predator-Prey, none elsewhere. The environment's own default stays
+    /// unshaped (mpe2's); with the sparse +10 capture reward alone PPO never left the random
+    /// capture rate (agtrl-train README, "Predator-Prey"). `--tag-shaping 0` trains unshaped.
+    pub fn default_tag_shaping(env: &str) -> Option<f64> {
+        (env == "tag").then_some(0.1)
+    }
+
     /// Defaults for an environment.
     pub fn new(env: &str, steps: u64, seed: u64) -> Self {
         TrainConfig {
@@ -244,7 +254,7 @@ impl TrainConfig {
             vd: crate::vd::VdConfig::default(),
             checkpoint_every: 5,
             final_eval_episodes: 100,
-            tag_shaping: None,
+            tag_shaping: Self::default_tag_shaping(env),
             warm_start: None,
             smac_enemy_ids: false,
         }

@@ -101,6 +101,21 @@ fn shaping_and_warm_start_flags_land_in_config_json() {
     assert_eq!(c["rows"].as_array().unwrap().len(), 4);
     assert_eq!(c["episodes"], 20);
 
+    // Without the flag, a tag run trains with the default shaping 0.1, no warm start.
+    let plain = tmp("default");
+    let o = tiny_tag(plain.to_str().unwrap(), &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(plain.join("config.json")).unwrap()).unwrap();
+    assert_eq!(c["tag_shaping"], 0.1);
+    assert!(c["warm_start"].is_null());
+    assert!(!plain.join("warm_start.json").exists());
+    let _ = std::fs::remove_dir_all(&plain);
+    assert_eq!(
+        agtrl_train::config::TrainConfig::new("spread", 1, 1).tag_shaping,
+        None
+    );
+
     // A config.json from before these fields existed still loads.
     let mut old = cfg.clone();
     let m = old.as_object_mut().unwrap();
