@@ -88,15 +88,23 @@ pub fn multiply_by_quantized_multiplier_64(x: i64, multiplier: i32, shift: i32) 
     result.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 
-/// `x as f32` (round to nearest, ties to even), converting through `i32` when `x` fits: the
-/// same value (both conversions round the same integer once), but on a Cortex-M4F one `VCVT`
-/// instead of the soft-float `__aeabi_l2f` (~37 instructions).
+/// `x as f32` (round to nearest, ties to even), converting through `i32` when `x` fits and
+/// through two exact halves below `2^47` (the embedding's and the attention scores' range):
+/// the same value, but on a Cortex-M4F a few `VCVT`s and one `VADD` instead of the soft-float
+/// `__aeabi_l2f` (~37 instructions).
 #[inline(always)]
 pub fn i64_to_f32(x: i64) -> f32 {
-    match i32::try_from(x) {
-        Ok(v) => v as f32,
-        Err(_) => x as f32,
+    if let Ok(v) = i32::try_from(x) {
+        return v as f32;
     }
+    if x.unsigned_abs() < 1 << 47 {
+        // x = hi·2^24 + lo with |hi| <= 2^23 and 0 <= lo < 2^24: both halves and hi·2^24 are
+        // exact in f32, so their one f32 addition is the correctly rounded x.
+        let hi = (x >> 24) as i32;
+        let lo = (x & 0xFF_FFFF) as i32;
+        return hi as f32 * 16_777_216.0 + lo as f32;
+    }
+    x as f32
 }
 
 /// `libm::roundf(v) as i32` (round half away from zero) for `|v| <= 65536`; `v` is first
@@ -269,6 +277,16 @@ mod tests {
         for i in 0..200_000u32 {
             let x = (s.next_u64() as i64) >> (i % 64);
             assert_eq!(i64_to_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+        }
+        // Around powers of two and exact ties (24 significant bits + a half), up to 2^50.
+        for e in 24..50 {
+            for d in -3i64..=3 {
+                for base in [1i64 << e, 3i64 << (e - 1), (1i64 << e) + (1 << (e - 24))] {
+                    for x in [base + d, -(base + d)] {
+                        assert_eq!(i64_to_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+                    }
+                }
+            }
         }
         for x in [
             i64::from(i32::MAX),

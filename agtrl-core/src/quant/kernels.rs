@@ -284,13 +284,15 @@ impl Requant {
     fn new(multiplier: i32, shift: i32) -> Self {
         let left = shift.clamp(0, 31) as u32;
         let right = if shift < 0 { shift.wrapping_neg() } else { 0 }.clamp(0, 31) as u32;
-        let half = if right > 0 { 1i64 << (right - 1) } else { 0 };
+        // 2^30 + 2^(right+30) from its two 32-bit halves (no 64-bit variable shift).
+        let lo = (1u32 << 30) | if right == 1 { 1 << 31 } else { 0 };
+        let hi = if right >= 2 { 1u32 << (right - 2) } else { 0 };
         Self {
             multiplier,
             shift,
             left,
             right,
-            offset: (1i64 << 30) + (half << 31),
+            offset: (u64::from(hi) << 32 | u64::from(lo)) as i64,
         }
     }
 
@@ -511,6 +513,23 @@ impl LinearQ<'_> {
         let (xrows, _) = xs.as_chunks::<K4>();
         let (wrows, _) = ws.as_chunks::<K4>();
         let c0 = channels.start;
+        if xrows.len() < 4 {
+            // No 4-row tile (the last layer's single row): one dot product and one
+            // requantization per output, without the block machinery.
+            for c in channels {
+                let Some(w) = wrows.get(c) else {
+                    return;
+                };
+                let b = self.bias.get(c);
+                let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+                for (r, x) in xrows.iter().enumerate() {
+                    out.put(r, c - c0, q.apply(tile11_chunks(x, w, b)));
+                }
+            }
+            return;
+        }
+        // Every slot a block uses is written before it is read; zeroed once per call.
+        let mut acc = [0i32; BLOCK];
         for c in channels {
             let Some(w) = wrows.get(c) else {
                 return;
@@ -519,7 +538,6 @@ impl LinearQ<'_> {
             let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
             let mut r = 0;
             for blk in xrows.chunks(BLOCK) {
-                let mut acc = [0i32; BLOCK];
                 let mut quads = blk.chunks_exact(4);
                 for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
                     if let [x0, x1, x2, x3] = quad {

@@ -53,6 +53,8 @@ pub const REQUANT_SUFFIX: &str = ".requant";
 pub const PROB_ONE: i32 = 1 << 15;
 /// LayerNorm epsilon (PyTorch's default, as in the reference).
 pub const LN_EPS: f32 = 1e-5;
+/// Attention outputs accumulated per pass over the keys in `p·v`.
+const PV_LANES: usize = 8;
 /// Activation points per layer.
 pub const POINTS_PER_LAYER: usize = 9;
 
@@ -1073,18 +1075,26 @@ impl<'a> QModel<'a> {
                                 &mut z,
                                 &mut probs,
                             );
-                            for t in 0..dh {
-                                // Σ_j P_j <= 2^15 + rows/2 and |v - zp| <= 2^15 + 255: the sum
-                                // stays below 2^31.
-                                let mut acc = 0i32;
+                            // p·v, PV_LANES outputs of the head per pass over the keys (the
+                            // same sums in the same key order as one output at a time).
+                            // Σ_j P_j <= 2^15 + rows/2 and |v - zp| <= 2^15 + 255: the sum
+                            // stays below 2^31.
+                            for t0 in (0..dh).step_by(PV_LANES) {
+                                let n = (dh - t0).min(PV_LANES);
+                                let mut acc = [0i32; PV_LANES];
                                 for (j, p) in probs.iter().enumerate().take(rows) {
                                     if *p != 0 {
-                                        let vj = i32::from(at(v, j * h + off + t)) - a_v.zero_point;
-                                        acc = acc.wrapping_add(p * vj);
+                                        let vj = window(v, j * h + off + t0, n);
+                                        for (a, x) in acc.iter_mut().zip(vj) {
+                                            let x = i32::from(*x) - a_v.zero_point;
+                                            *a = a.wrapping_add(p * x);
+                                        }
                                     }
                                 }
-                                let y = layer.ctx_requant.apply(acc);
-                                set(ctx, i * h + off + t, store(y, a_ctx, false));
+                                for (t, a) in acc.iter().enumerate().take(n) {
+                                    let y = layer.ctx_requant.apply(*a);
+                                    set(ctx, i * h + off + t0 + t, store(y, a_ctx, false));
+                                }
                             }
                         }
                     }
