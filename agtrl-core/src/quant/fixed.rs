@@ -129,6 +129,42 @@ pub fn round_to_i32(v: f32) -> i32 {
     }
 }
 
+/// [`multiply_by_quantized_multiplier_64`] with its per-channel part (the 16-bit multiplier,
+/// the shift and its rounding term) computed once, for a channel applied to many rows.
+#[derive(Clone, Copy, Debug)]
+pub struct Multiplier64 {
+    reduced: i64,
+    shift: u32,
+    round: i64,
+}
+
+impl Multiplier64 {
+    /// The channel's `(multiplier, shift)`, prepared.
+    #[inline(always)]
+    pub fn new(multiplier: i32, shift: i32) -> Self {
+        let m = i64::from(multiplier.max(0));
+        let reduced = if m < 0x7FFF_0000 {
+            (m + (1 << 15)) >> 16
+        } else {
+            0x7FFF
+        };
+        let shift = (15 - shift.clamp(MIN_SHIFT, MAX_SHIFT_64)) as u32; // 8..=46
+        Self {
+            reduced,
+            shift,
+            round: 1i64 << (shift - 1),
+        }
+    }
+
+    /// Exactly `multiply_by_quantized_multiplier_64(x, multiplier, shift)`.
+    #[inline(always)]
+    pub fn apply(self, x: i64) -> i32 {
+        let x = x.clamp(-ACC64_LIMIT, ACC64_LIMIT - 1);
+        let result = (x * self.reduced + self.round) >> self.shift;
+        result.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+    }
+}
+
 /// A real multiplier in the form TFLite stores it: `real ≈ multiplier / 2^31 * 2^shift`,
 /// with `multiplier` in `[2^30, 2^31)` (or `0` for a real multiplier of zero).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -267,6 +303,31 @@ mod tests {
         ]);
         for v in vals {
             assert_eq!(round_to_i32(v), reference(v), "{v:e} ({:#x})", v.to_bits());
+        }
+    }
+
+    /// `Multiplier64` equals `multiply_by_quantized_multiplier_64` for every shift (in range and
+    /// beyond), zero, small, large and negative multipliers, on accumulators across and beyond
+    /// `±2^47`.
+    #[test]
+    fn multiplier64_equals_the_reference() {
+        let mut s = crate::rng::Rng::new(13);
+        for shift in (-40..=12).chain([i32::MIN, i32::MAX]) {
+            for t in 0..3000u32 {
+                let m = match t % 6 {
+                    0 => 0,
+                    1 => i32::MAX,
+                    2 => 0x7FFF_0000,
+                    3 => -(s.next_u64() as i32 >> 1).abs(),
+                    _ => (1 << 30) | (s.next_u64() as i32 & 0x3FFF_FFFF),
+                };
+                let x = (s.next_u64() as i64) >> (t % 64);
+                assert_eq!(
+                    Multiplier64::new(m, shift).apply(x),
+                    multiply_by_quantized_multiplier_64(x, m, shift),
+                    "x {x} m {m} shift {shift}"
+                );
+            }
         }
     }
 

@@ -32,7 +32,7 @@ use core::fmt;
 use core::ops::Range;
 
 use super::fixed::{
-    ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, QuantizedMultiplier, i64_to_f32,
+    ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, Multiplier64, QuantizedMultiplier, i64_to_f32,
     quantize_multiplier, round_to_i32,
 };
 use super::kernels::{I8s, LeI32s, LinearQ, OutCodes};
@@ -974,28 +974,35 @@ impl<'a> QModel<'a> {
         let ctx = ctx.as_flattened_mut();
         let ffn = ffn.as_flattened_mut();
 
-        // 1. Per row: quantize the observation (staged in the FFN row buffer), embed + ReLU.
+        // 1. Quantize the observation rows (staged in the FFN buffer, as many rows as it
+        //    holds), then per channel, with its weights, bias, requantization and residual scale
+        //    read once: embed + ReLU of every staged row. One int64 accumulator feeds both the
+        //    activation code (integer requantization, fused ReLU) and the f32 residual.
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
         let emb = &self.embed;
-        for r in 0..rows {
-            for (c, dst) in ffn.iter_mut().enumerate().take(d) {
-                *dst = a_in.quantize(obs.get(r * d + c).copied().unwrap_or(0.0)) as i16;
+        let per_block = (ffn.len() / d.max(1)).max(1);
+        for r0 in (0..rows).step_by(per_block) {
+            let n = (rows - r0).min(per_block);
+            for (i, dst) in ffn.iter_mut().enumerate().take(n * d) {
+                *dst = a_in.quantize(obs.get(r0 * d + i).copied().unwrap_or(0.0)) as i16;
             }
-            // One int64 accumulator per channel feeds both the activation code (integer
-            // requantization, fused ReLU) and the f32 residual (dequantized, ReLU).
-            let xin = ffn.get(..d).unwrap_or(&[]);
-            let mut res = res_a.get_mut(r);
+            let staged = ffn.get(..n * d).unwrap_or(&[]);
             for c in 0..h {
-                let acc = emb.accumulate(xin, c);
-                let y = super::fixed::multiply_by_quantized_multiplier_64(
-                    acc,
-                    emb.requant.get(2 * c),
-                    emb.requant.get(2 * c + 1),
-                );
-                set(x, r * h + c, store(y, a_emb, true));
-                if let Some(slot) = res.as_mut().and_then(|row| row.get_mut(c)) {
-                    *slot = (i64_to_f32(acc) * (a_in.scale * emb.w_scale.at(c))).max(0.0);
+                let wrow = emb.weights.0.get(2 * c * d..2 * (c + 1) * d).unwrap_or(&[]);
+                let (wrow, _) = wrow.as_chunks::<2>();
+                let bias = emb.bias.get(c);
+                let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                let scale = a_in.scale * emb.w_scale.at(c);
+                for (i, xin) in staged.chunks_exact(d.max(1)).enumerate() {
+                    let acc = xin.iter().zip(wrow).fold(bias, |acc, (xi, wi)| {
+                        acc + i64::from(*xi) * i64::from(i16::from_le_bytes(*wi))
+                    });
+                    let r = r0 + i;
+                    set(x, r * h + c, store(rq.apply(acc), a_emb, true));
+                    if let Some(slot) = res_a.get_mut(r).and_then(|row| row.get_mut(c)) {
+                        *slot = (i64_to_f32(acc) * scale).max(0.0);
+                    }
                 }
             }
         }
@@ -1298,6 +1305,45 @@ fn layer_norm_rows<const R: usize, const H: usize>(
     tmp: &mut [f32; H],
 ) {
     let (out_f32, out, a_out) = out;
+    // Fast path: every buffer long enough and the parameters aligned (always, for a validated
+    // model in an aligned buffer): plain slices, the same operations in the same order.
+    let n = rows * h;
+    if let (Some(g), Some(bs), Some(codes), Some(out), Some(res), Some(res_out), true) = (
+        gain.as_f32s().and_then(|g| g.get(..h)),
+        bias.as_f32s().and_then(|v| v.get(..h)),
+        b.0.get(..n),
+        out.get_mut(..n),
+        residual.get(..rows),
+        out_f32.get_mut(..rows),
+        h <= H && h > 0,
+    ) {
+        let (scale, zp) = (b.1.scale, b.1.zero_point);
+        let rows_in = res.iter().zip(codes.chunks_exact(h));
+        for ((row_in, codes), (row_out, out)) in
+            rows_in.zip(res_out.iter_mut().zip(out.chunks_exact_mut(h)))
+        {
+            let mut mean = 0f32;
+            for ((t, x), q) in tmp.iter_mut().zip(row_in).zip(codes) {
+                *t = x + scale * (i32::from(*q) - zp) as f32;
+                mean += *t;
+            }
+            mean /= h as f32;
+            let mut var = 0f32;
+            for t in tmp.iter().take(h) {
+                let d = *t - mean;
+                var += d * d;
+            }
+            var /= h as f32;
+            let inv = 1.0 / libm::sqrtf(var + LN_EPS);
+            let outs = row_out.iter_mut().zip(out.iter_mut());
+            for (((t, gc), bc), (slot, code)) in tmp.iter().zip(g).zip(bs).zip(outs) {
+                let y = (*t - mean) * inv * gc + bc;
+                *slot = y;
+                *code = a_out.quantize(y) as i16;
+            }
+        }
+        return;
+    }
     for r in 0..rows {
         let mut mean = 0f32;
         for (c, t) in tmp.iter_mut().enumerate().take(h) {
