@@ -1,6 +1,7 @@
 //! Armv7E-M DSP-extension primitives for the int8 kernels: `SXTB16` (split four int8 lanes
-//! into two int16 pairs), `SMLAD` (two 16 × 16 multiply-accumulates in one instruction) and the
-//! halfword packs `PKHBT` / `PKHTB`.
+//! into two int16 pairs), `SMLAD` (two 16 × 16 multiply-accumulates in one instruction),
+//! `SMLALD` (the same with a 64-bit accumulator, for the attention scores) and the halfword
+//! packs `PKHBT` / `PKHTB`.
 //!
 //! On a target with the DSP extension (`cfg(agtrl_dsp)`, set by agtrl-core's `build.rs` for
 //! `thumbv7em-*`: stable Rust does not expose `target_feature = "dsp"`) each function is one
@@ -83,6 +84,36 @@ pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
     }
 }
 
+/// `acc + lo(a)·lo(b) + hi(a)·hi(b)` with the halfwords as signed 16-bit values and a 64-bit
+/// accumulator (`SMLALD`): exact, no wrap for any inputs.
+#[inline(always)]
+pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
+    #[cfg(agtrl_dsp)]
+    {
+        let mut lo = acc as u32;
+        let mut hi = (acc >> 32) as u32;
+        // SAFETY: `smlald` reads two registers and the 64-bit accumulator pair and writes the
+        // pair; no memory, stack or flags.
+        unsafe {
+            core::arch::asm!("smlald {lo}, {hi}, {a}, {b}", lo = inout(reg) lo, hi = inout(reg) hi,
+                a = in(reg) a, b = in(reg) b, options(pure, nomem, nostack, preserves_flags));
+        }
+        (u64::from(hi) << 32 | u64::from(lo)) as i64
+    }
+    #[cfg(not(agtrl_dsp))]
+    {
+        smlald_portable(a, b, acc)
+    }
+}
+
+/// Portable `SMLALD`.
+#[inline(always)]
+pub fn smlald_portable(a: u32, b: u32, acc: i64) -> i64 {
+    let lo = i64::from(a as u16 as i16) * i64::from(b as u16 as i16);
+    let hi = i64::from((a >> 16) as u16 as i16) * i64::from((b >> 16) as u16 as i16);
+    acc.wrapping_add(lo).wrapping_add(hi)
+}
+
 /// `lo(a) | lo(b) << 16` (`PKHBT a, b, LSL #16`; plain Rust, LLVM selects the instruction).
 #[inline(always)]
 pub fn pack_lo(a: u32, b: u32) -> u32 {
@@ -154,6 +185,10 @@ mod tests {
             let hi = i32::from((x >> 16) as u16 as i16) * i32::from((y >> 16) as u16 as i16);
             assert_eq!(smlad(x, y, acc), acc.wrapping_add(lo).wrapping_add(hi));
             assert_eq!(smlad(x, y, acc), smlad_portable(x, y, acc));
+            // smlald: the same two products, exact in 64 bits.
+            let acc64 = (i64::from(acc) << 20) ^ i64::from(x);
+            assert_eq!(smlald(x, y, acc64), acc64 + i64::from(lo) + i64::from(hi));
+            assert_eq!(smlald(x, y, acc64), smlald_portable(x, y, acc64));
             assert_eq!(sxtb16(x), sxtb16_portable(x));
             assert_eq!(pack_lo(x, y), (x & 0xFFFF) | ((y & 0xFFFF) << 16));
             assert_eq!(pack_hi(x, y), (x >> 16) | ((y >> 16) << 16));

@@ -18,7 +18,7 @@
 
 use core::ops::Range;
 
-use super::dsp::{pack_hi, pack_lo, smlad, sxtb16, sxtb16_ror8};
+use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
 /// A borrowed run of int8 values stored as raw bytes (two's complement).
@@ -254,6 +254,24 @@ fn tile11<T: Lanes>(x: [&[T]; 1], w: [&[u8]; 1], k: usize, acc: &mut [[i32; 1]; 
         a = mac4(T::x(x0), T::w(w0), a);
     }
     acc[0][0] = tail_dot(x0t, w0t, a);
+}
+
+/// `Σ a[i]·b[i]` over the common prefix of two int16 rows, exact in 64 bits: pairs through
+/// `SMLALD` (two products per instruction on Armv7E-M), an odd last element scalar. The
+/// attention scores `q·k` of 16-bit points.
+#[inline]
+pub fn dot_i16_i64(a: &[i16], b: &[i16]) -> i64 {
+    let n = a.len().min(b.len());
+    let (ap, at) = a.get(..n).unwrap_or(&[]).as_chunks::<2>();
+    let (bp, bt) = b.get(..n).unwrap_or(&[]).as_chunks::<2>();
+    let pair = |p: &[i16; 2]| u32::from(p[0] as u16) | u32::from(p[1] as u16) << 16;
+    let acc = ap
+        .iter()
+        .zip(bp)
+        .fold(0i64, |acc, (x, y)| smlald(pair(x), pair(y), acc));
+    at.iter()
+        .zip(bt)
+        .fold(acc, |acc, (x, y)| acc + i64::from(*x) * i64::from(*y))
 }
 
 /// One output channel's `(multiplier, shift)` prepared once per kernel call, so that the rows
@@ -779,6 +797,28 @@ mod tests {
     /// The low 32 bits of the crate's SplitMix64 stream: enough for test inputs.
     fn next(s: &mut crate::rng::Rng) -> u32 {
         s.next_u64() as u32
+    }
+
+    /// `dot_i16_i64` equals the plain 64-bit sum for every length up to 17 and the extremes.
+    #[test]
+    fn dot_i16_i64_equals_the_sum() {
+        let mut s = crate::rng::Rng::new(5);
+        for n in 0..18 {
+            for t in 0..200 {
+                let draw = |s: &mut crate::rng::Rng| match t % 3 {
+                    0 => i16::MIN,
+                    _ => next(s) as i16,
+                };
+                let a: std::vec::Vec<i16> = (0..n).map(|_| draw(&mut s)).collect();
+                let b: std::vec::Vec<i16> = (0..n + t % 2).map(|_| draw(&mut s)).collect();
+                let want: i64 = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(x, y)| i64::from(*x) * i64::from(*y))
+                    .sum();
+                assert_eq!(dot_i16_i64(&a, &b), want, "n {n}");
+            }
+        }
     }
 
     /// The folded requantization equals the reference double rounding for every shift the

@@ -35,7 +35,7 @@ use super::fixed::{
     ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, Multiplier64, QuantizedMultiplier, i64_to_f32,
     quantize_multiplier, round_to_i32,
 };
-use super::kernels::{I8s, LeI32s, LinearQ, OutCodes};
+use super::kernels::{I8s, LeI32s, LinearQ, OutCodes, dot_i16_i64};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
 use crate::format::{Container, DType, LayerTensor, LeF32, Shape, TensorKey, TensorView};
@@ -1058,6 +1058,8 @@ impl<'a> QModel<'a> {
                     );
                     let alpha = a_q.scale * a_k.scale / libm::sqrtf(dh as f32);
                     let uniform = matches!(cfg.attention, AttentionKind::Uniform);
+                    // 16-bit query and key points (zero point 0): the scores run on SMLALD.
+                    let zp0 = a_q.zero_point == 0 && a_k.zero_point == 0;
                     let mut probs = [0i32; MAX_ROWS];
                     let mut z = [0f32; MAX_ROWS];
                     for hd in 0..heads {
@@ -1072,11 +1074,16 @@ impl<'a> QModel<'a> {
                                 |j| {
                                     // |codes| <= 2^16 after the zero points: int64.
                                     let kj = window(k, j * h + off, dh);
-                                    let mut acc = 0i64;
-                                    for (a, b) in qi.iter().zip(kj) {
-                                        acc += i64::from(i32::from(*a) - a_q.zero_point)
-                                            * i64::from(i32::from(*b) - a_k.zero_point);
-                                    }
+                                    let acc = if zp0 {
+                                        dot_i16_i64(qi, kj)
+                                    } else {
+                                        let mut acc = 0i64;
+                                        for (a, b) in qi.iter().zip(kj) {
+                                            acc += i64::from(i32::from(*a) - a_q.zero_point)
+                                                * i64::from(i32::from(*b) - a_k.zero_point);
+                                        }
+                                        acc
+                                    };
                                     i64_to_f32(acc) * alpha
                                 },
                                 &mut z,

@@ -260,10 +260,12 @@ fn run_set<const R: usize>(
     ok
 }
 
-/// The DSP wrappers of `agtrl_core::quant::dsp` (inline `SXTB16` / `SMLAD` on this target)
+/// The DSP wrappers of `agtrl_core::quant::dsp` (inline `SXTB16` / `SMLAD` / `SMLALD` on this target)
 /// against their portable definitions on 100 000 pseudo-random inputs; prints one line.
 fn dsp_selftest() -> bool {
-    use agtrl_core::quant::dsp::{smlad, smlad_portable, sxtb16, sxtb16_portable, sxtb16_ror8};
+    use agtrl_core::quant::dsp::{
+        smlad, smlad_portable, smlald, smlald_portable, sxtb16, sxtb16_portable, sxtb16_ror8,
+    };
     let mut rng = agtrl_core::rng::Rng::new(6);
     let mut bad = 0u32;
     let n = 100_000u32;
@@ -272,6 +274,8 @@ fn dsp_selftest() -> bool {
         bad += u32::from(sxtb16(x) != sxtb16_portable(x));
         bad += u32::from(sxtb16_ror8(x) != sxtb16_portable(x.rotate_right(8)));
         bad += u32::from(smlad(x, y, acc) != smlad_portable(x, y, acc));
+        let acc64 = i64::from(acc) << 16 ^ i64::from(x);
+        bad += u32::from(smlald(x, y, acc64) != smlald_portable(x, y, acc64));
     }
     hprintln!("AGTRL dsp-selftest inputs={} mismatches={}", n, bad);
     bad == 0
