@@ -131,7 +131,11 @@ fn lane_sums(x: &[f32], w: &[f32], parts: &mut [([f32; 4], f32)]) {
 /// `x = max(x, 0)` element-wise.
 pub fn relu(x: &mut [f32]) {
     for v in x {
-        *v = v.max(0.0);
+        // `v.max(0.0)` as libm's `fmaxf` computes it (NaN → 0, `-0.0` kept), without the call
+        // (the M4's FPv4 has no VMAXNM).
+        if v.is_nan() || *v < 0.0 {
+            *v = 0.0;
+        }
     }
 }
 
@@ -194,7 +198,11 @@ pub fn softmax_weights(
             let key = row_window(keys, stride, k, offset, q.len());
             let s = scale * q.iter().zip(key).map(|(a, b)| a * b).sum::<f32>();
             *w = s;
-            max = max.max(s);
+            // `f32::max` without the libm call on the M4 (no VMAXNM): the same value for every
+            // non-NaN score; a NaN score leaves `max` alone in both.
+            if s > max {
+                max = s;
+            }
         } else {
             *w = 0.0;
         }

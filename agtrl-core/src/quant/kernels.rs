@@ -288,7 +288,7 @@ pub fn dot_i16_i64(a: &[i16], b: &[i16]) -> i64 {
 /// TFLite saturates) is never produced by a validated model; `m = i32::MIN` takes the reference
 /// function.
 #[derive(Clone, Copy, Debug)]
-struct Requant {
+pub(crate) struct Requant {
     multiplier: i32,
     shift: i32,
     left: u32,
@@ -299,7 +299,7 @@ struct Requant {
 
 impl Requant {
     #[inline(always)]
-    fn new(multiplier: i32, shift: i32) -> Self {
+    pub(crate) fn new(multiplier: i32, shift: i32) -> Self {
         let left = shift.clamp(0, 31) as u32;
         let right = if shift < 0 { shift.wrapping_neg() } else { 0 }.clamp(0, 31) as u32;
         // 2^30 + 2^(right+30) from its two 32-bit halves (no 64-bit variable shift).
@@ -336,8 +336,9 @@ impl Requant {
         ((p >> 32) as i32) >> (self.right - 1)
     }
 
+    /// Exactly `multiply_by_quantized_multiplier(acc, multiplier, shift)`.
     #[inline(always)]
-    fn apply(self, acc: i32) -> i32 {
+    pub(crate) fn apply(self, acc: i32) -> i32 {
         if self.multiplier == i32::MIN {
             self.apply_reference(acc)
         } else if self.right == 0 {

@@ -35,7 +35,7 @@ use super::fixed::{
     ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, Multiplier64, QuantizedMultiplier, i64_to_f32,
     quantize_multiplier, round_to_i32,
 };
-use super::kernels::{I8s, LeI32s, LinearQ, OutCodes, dot_i16_i64};
+use super::kernels::{I8s, LeI32s, LinearQ, OutCodes, Requant, dot_i16_i64};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
 use crate::format::{Container, DType, LayerTensor, LeF32, Shape, TensorKey, TensorView};
@@ -1060,6 +1060,8 @@ impl<'a> QModel<'a> {
                     let uniform = matches!(cfg.attention, AttentionKind::Uniform);
                     // 16-bit query and key points (zero point 0): the scores run on SMLALD.
                     let zp0 = a_q.zero_point == 0 && a_k.zero_point == 0;
+                    let QuantizedMultiplier { multiplier, shift } = layer.ctx_requant;
+                    let ctx_rq = Requant::new(multiplier, shift);
                     let mut probs = [0i32; MAX_ROWS];
                     let mut z = [0f32; MAX_ROWS];
                     for hd in 0..heads {
@@ -1106,7 +1108,7 @@ impl<'a> QModel<'a> {
                                     }
                                 }
                                 for (t, a) in acc.iter().enumerate().take(n) {
-                                    let y = layer.ctx_requant.apply(*a);
+                                    let y = ctx_rq.apply(*a);
                                     set(ctx, i * h + off + t0 + t, store(y, a_ctx, false));
                                 }
                             }
@@ -1269,34 +1271,48 @@ fn attention_probs(
     if n == 0 {
         return;
     }
+    // The mask is walked by shifting it one key at a time (a 64-bit shift by a variable `j`
+    // costs several instructions on a 32-bit core); keys in ascending order, as before.
     if uniform {
         let p = (PROB_ONE + (n as i32) / 2) / n as i32;
-        for (j, pj) in probs.iter_mut().enumerate().take(rows) {
-            if mask >> j & 1 == 1 {
+        let mut m = mask;
+        for pj in probs.iter_mut().take(rows) {
+            if m & 1 == 1 {
                 *pj = p;
             }
+            m >>= 1;
         }
         return;
     }
     let mut max = f32::NEG_INFINITY;
+    let mut m = mask;
     for (j, zj) in z.iter_mut().enumerate().take(rows) {
-        if mask >> j & 1 == 1 {
+        if m & 1 == 1 {
             *zj = score(j);
-            max = max.max(*zj);
+            // `f32::max` without the libm call: the same result for every non-NaN score, and a
+            // NaN score leaves `max` alone in both.
+            if *zj > max {
+                max = *zj;
+            }
         }
+        m >>= 1;
     }
     let mut sum = 0f32;
-    for (j, zj) in z.iter_mut().enumerate().take(rows) {
-        if mask >> j & 1 == 1 {
+    let mut m = mask;
+    for zj in z.iter_mut().take(rows) {
+        if m & 1 == 1 {
             *zj = libm::expf(*zj - max);
             sum += *zj;
         }
+        m >>= 1;
     }
-    for (j, (pj, zj)) in probs.iter_mut().zip(z.iter()).enumerate().take(rows) {
-        if mask >> j & 1 == 1 {
+    let mut m = mask;
+    for (pj, zj) in probs.iter_mut().zip(z.iter()).take(rows) {
+        if m & 1 == 1 {
             // In [0, 2^15]: `round_to_i32` is `roundf` there.
             *pj = round_to_i32(zj / sum * PROB_ONE as f32);
         }
+        m >>= 1;
     }
 }
 
