@@ -274,6 +274,24 @@ pub fn dot_i16_i64(a: &[i16], b: &[i16]) -> i64 {
         .fold(acc, |acc, (x, y)| acc + i64::from(*x) * i64::from(*y))
 }
 
+/// `acc + Σ x[i]·w[i]` with `w` little-endian int16 bytes (the embedding's weight row), exact
+/// in 64 bits: pairs of products through `SMLALD` (a weight word is already a natural int16
+/// pair), an odd last element scalar.
+#[inline]
+pub fn dot_i16_le_i64(x: &[i16], w: &[u8], acc: i64) -> i64 {
+    let n = x.len().min(w.len() / 2);
+    let (xp, xt) = x.get(..n).unwrap_or(&[]).as_chunks::<2>();
+    let (wp, wt) = w.get(..2 * n).unwrap_or(&[]).as_chunks::<4>();
+    let pair = |p: &[i16; 2]| u32::from(p[0] as u16) | u32::from(p[1] as u16) << 16;
+    let acc = xp.iter().zip(wp).fold(acc, |acc, (x, w)| {
+        smlald(pair(x), u32::from_le_bytes(*w), acc)
+    });
+    let (wt, _) = wt.as_chunks::<2>();
+    xt.iter().zip(wt).fold(acc, |acc, (x, w)| {
+        acc + i64::from(*x) * i64::from(i16::from_le_bytes(*w))
+    })
+}
+
 /// One output channel's `(multiplier, shift)` prepared once per kernel call, so that the rows
 /// of that channel pay only the arithmetic: the same result as
 /// [`multiply_by_quantized_multiplier`] for every input, computed with one 64-bit multiply-add
@@ -800,7 +818,8 @@ mod tests {
         s.next_u64() as u32
     }
 
-    /// `dot_i16_i64` equals the plain 64-bit sum for every length up to 17 and the extremes.
+    /// `dot_i16_i64` and `dot_i16_le_i64` equal the plain 64-bit sum for every length up to 17
+    /// and the extremes.
     #[test]
     fn dot_i16_i64_equals_the_sum() {
         let mut s = crate::rng::Rng::new(5);
@@ -818,6 +837,8 @@ mod tests {
                     .map(|(x, y)| i64::from(*x) * i64::from(*y))
                     .sum();
                 assert_eq!(dot_i16_i64(&a, &b), want, "n {n}");
+                let wb: std::vec::Vec<u8> = b.iter().flat_map(|v| v.to_le_bytes()).collect();
+                assert_eq!(dot_i16_le_i64(&a, &wb, -7), want - 7, "n {n}");
             }
         }
     }

@@ -35,7 +35,7 @@ use super::fixed::{
     ACC64_LIMIT, MAX_SHIFT, MAX_SHIFT_64, MIN_SHIFT, Multiplier64, QuantizedMultiplier, i64_to_f32,
     quantize_multiplier, round_to_i32,
 };
-use super::kernels::{I8s, LeI32s, LinearQ, OutCodes, Requant, dot_i16_i64};
+use super::kernels::{I8s, LeI32s, LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
 use super::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 use crate::config::{AttentionKind, MAX_LAYERS, MAX_ROWS, ModelConfig};
 use crate::format::{Container, DType, LayerTensor, LeF32, Shape, TensorKey, TensorView};
@@ -990,14 +990,11 @@ impl<'a> QModel<'a> {
             let staged = ffn.get(..n * d).unwrap_or(&[]);
             for c in 0..h {
                 let wrow = emb.weights.0.get(2 * c * d..2 * (c + 1) * d).unwrap_or(&[]);
-                let (wrow, _) = wrow.as_chunks::<2>();
                 let bias = emb.bias.get(c);
                 let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
                 let scale = a_in.scale * emb.w_scale.at(c);
                 for (i, xin) in staged.chunks_exact(d.max(1)).enumerate() {
-                    let acc = xin.iter().zip(wrow).fold(bias, |acc, (xi, wi)| {
-                        acc + i64::from(*xi) * i64::from(i16::from_le_bytes(*wi))
-                    });
+                    let acc = dot_i16_le_i64(xin, wrow, bias);
                     let r = r0 + i;
                     set(x, r * h + c, store(rq.apply(acc), a_emb, true));
                     if let Some(slot) = res_a.get_mut(r).and_then(|row| row.get_mut(c)) {
