@@ -998,7 +998,9 @@ impl<'a> QModel<'a> {
                     let r = r0 + i;
                     set(x, r * h + c, store(rq.apply(acc), a_emb, true));
                     if let Some(slot) = res_a.get_mut(r).and_then(|row| row.get_mut(c)) {
-                        *slot = (i64_to_f32(acc) * scale).max(0.0);
+                        // `.max(0.0)` as libm's `fmaxf` gives it, without the call.
+                        let y = i64_to_f32(acc) * scale;
+                        *slot = if y.is_nan() || y < 0.0 { 0.0 } else { y };
                     }
                 }
             }
