@@ -38,5 +38,6 @@ pub mod model;
 pub mod plot;
 pub mod run;
 pub mod store;
+pub mod summary;
 pub mod training;
 pub mod vd;

@@ -4,6 +4,7 @@
 //! agtrl train --env spread --steps 200000 --seed 42 --out runs/spread-42
 //! agtrl eval --run runs/spread-42 --episodes 100 --comm-dropout 0.4
 //! agtrl plot --run runs/spread-42
+//! agtrl summary runs/spread-42 runs/spread-123 runs/spread-456
 //! agtrl replay-trace shared/fixtures/mpe/*.json
 //! ```
 
@@ -47,6 +48,16 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// JSON output (default: RUN/compare-scripted-ep<E>-s<S>.json).
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The multi-seed table: every `eval*.json` of the given run folders, grouped by
+    /// experiment (env, learner, ablations) and evaluation condition, mean ± std over seeds.
+    Summary {
+        /// Run folders (e.g. `runs/spread-*`).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Also write the rows as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -372,6 +383,7 @@ fn main() -> ExitCode {
             seed,
             json,
         } => agtrl_train::compare::run(&run, episodes, seed, json.as_deref()),
+        Cmd::Summary { runs, json } => agtrl_train::summary::print(&runs, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
         Cmd::BenchBackend { iters, minibatch } => cli::bench_backend(iters, minibatch),
