@@ -33,6 +33,20 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// The PyTorch fixture as an f32 file at `out`.
+fn import_f32(out: &Path) {
+    let fx = fixture();
+    let o = run(&[
+        "import-safetensors",
+        fx.to_str().expect("utf8"),
+        "--format",
+        "f32",
+        "-o",
+        out.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 /// f32 and int8 files of the PyTorch fixture, int8 calibrated on the f32 policy's recorded
 /// Spread rollouts (seeds disjoint from the ones compared on).
 fn models(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
@@ -41,16 +55,8 @@ fn models(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
         dir.join("d7.int8.agtrl"),
         dir.join("calib.json"),
     );
+    import_f32(&f);
     let fx = fixture();
-    let o = run(&[
-        "import-safetensors",
-        fx.to_str().expect("utf8"),
-        "--format",
-        "f32",
-        "-o",
-        f.to_str().expect("utf8"),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let o = run(&[
         "eval",
         f.to_str().expect("utf8"),
@@ -313,16 +319,7 @@ fn cli_bad_input_exits_non_zero_with_a_message() {
 fn cli_eval_takes_the_training_view_from_the_run_folder() {
     let dir = tempfile::tempdir().expect("tmp");
     let f = dir.path().join("d7.f32.agtrl");
-    let fx = fixture();
-    let o = run(&[
-        "import-safetensors",
-        fx.to_str().expect("utf8"),
-        "--format",
-        "f32",
-        "-o",
-        f.to_str().expect("utf8"),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    import_f32(&f);
     let run_dir = dir.path().join("run");
     std::fs::create_dir(&run_dir).expect("mkdir");
     // The fields agtrl-train writes (the rest of its config is ignored here).
