@@ -311,8 +311,8 @@ pub(crate) struct Requant {
     shift: i32,
     left: u32,
     right: u32,
-    /// `2^30 + 2^(right-1)·2^31` (`2^30` when `right = 0`).
-    offset: i64,
+    /// `2^(right-1)` (`0` when `right = 0`).
+    half: i32,
 }
 
 impl Requant {
@@ -320,15 +320,12 @@ impl Requant {
     pub(crate) fn new(multiplier: i32, shift: i32) -> Self {
         let left = shift.clamp(0, 31) as u32;
         let right = if shift < 0 { shift.wrapping_neg() } else { 0 }.clamp(0, 31) as u32;
-        // 2^30 + 2^(right+30) from its two 32-bit halves (no 64-bit variable shift).
-        let lo = (1u32 << 30) | if right == 1 { 1 << 31 } else { 0 };
-        let hi = if right >= 2 { 1u32 << (right - 2) } else { 0 };
         Self {
             multiplier,
             shift,
             left,
             right,
-            offset: (u64::from(hi) << 32 | u64::from(lo)) as i64,
+            half: if right > 0 { 1 << (right - 1) } else { 0 },
         }
     }
 
@@ -348,9 +345,11 @@ impl Requant {
     /// `right >= 1` (then `left = 0`; multiplier not `i32::MIN`).
     #[inline(always)]
     fn apply_right(self, acc: i32) -> i32 {
-        let xm = i64::from(acc) * i64::from(self.multiplier);
-        let neg = (xm + (1i64 << 30)) >> 63;
-        let p = xm + self.offset + (neg << 31);
+        // p = x·m + 2^30 (one SMLAL), then + (2^(r-1) - [p < 0])·2^31; the quotient by
+        // 2^(31+r) is the high word shifted by r - 1.
+        let p = i64::from(acc) * i64::from(self.multiplier) + (1i64 << 30);
+        let c = self.half + (p >> 63) as i32;
+        let p = p + (i64::from(c) << 31);
         ((p >> 32) as i32) >> (self.right - 1)
     }
 
