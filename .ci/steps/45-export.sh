@@ -38,5 +38,6 @@ fi
 grep -q 'checksum mismatch' "$tmp/err.txt"
 # The fuzz targets must still compile against agtrl-core. `cargo check` needs no nightly (only
 # `cargo fuzz run` does, for the sanitizer flags), so the check runs on the machine's stable
-# toolchain and never depends on fetching another one.
-cargo check --locked --manifest-path agtrl-core/fuzz/Cargo.toml --bins
+# toolchain and never depends on fetching another one. (No --locked: the fuzz crate keeps
+# cargo-fuzz's .gitignore, which leaves its Cargo.lock out of git.)
+cargo check --manifest-path agtrl-core/fuzz/Cargo.toml --bins
