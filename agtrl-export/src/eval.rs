@@ -65,6 +65,10 @@ pub struct EnvSetup {
     pub max_rows: Option<usize>,
     /// Sample actions with this seed instead of acting greedily.
     pub sample_seed: Option<u64>,
+    /// SMAC: the enemy-id columns in the entity view (runs trained with
+    /// `agtrl train --smac-enemy-ids`).
+    #[serde(default)]
+    pub smac_enemy_ids: bool,
 }
 
 impl EnvSetup {
@@ -77,8 +81,9 @@ impl EnvSetup {
     }
 
     /// The environment and training view of an agtrl-train run folder's `config.json`
-    /// (`env`, `agents`, `view.radius`, `view.fov_deg`, and the `no-dynamic` / `no-ag-in` /
-    /// `no-is-ag` ablations), greedy, without the training dropout.
+    /// (`env`, `agents`, `view.radius`, `view.fov_deg`, `smac_enemy_ids`, and the
+    /// `no-dynamic` / `no-ag-in` / `no-is-ag` ablations), greedy, without the training
+    /// dropout.
     ///
     /// Read as plain JSON so agtrl-export does not depend on the trainer; a missing or
     /// mistyped field is an error naming it.
@@ -115,11 +120,17 @@ impl EnvSetup {
             Some(Value::Array(a)) => a.iter().filter_map(Value::as_str).collect(),
             Some(_) => return Err(RunConfigError("`ablations` is not a list".into())),
         };
+        let smac_enemy_ids = match v.get("smac_enemy_ids") {
+            None | Some(Value::Null) => false,
+            Some(Value::Bool(b)) => *b,
+            Some(_) => return Err(RunConfigError("`smac_enemy_ids` is not a bool".into())),
+        };
         Ok(Self {
             env,
             agents,
             radius,
             fov,
+            smac_enemy_ids,
             static_graph: ablations.contains(&"no-dynamic"),
             no_ag_in: ablations.contains(&"no-ag-in"),
             no_is_ag: ablations.contains(&"no-is-ag"),
@@ -131,6 +142,7 @@ impl EnvSetup {
     pub fn build(&self) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
         let opts = EnvOptions {
             n_agents: self.agents,
+            smac_enemy_ids: self.smac_enemy_ids.then_some(true),
             ..EnvOptions::default()
         };
         let mut env = make_env(&self.env, &opts)?;
@@ -163,7 +175,7 @@ impl EnvSetup {
             Some(k) => k.to_string(),
         };
         format!(
-            "{} ({} agents, {} rows × {} features), radius {}, FOV {}°, dropout {}, drop-edges {drop}{}{}{}, {}",
+            "{} ({} agents, {} rows × {} features), radius {}, FOV {}°, dropout {}, drop-edges {drop}{}{}{}{}, {}",
             self.env,
             env.spec().n_agents,
             env.spec().max_rows,
@@ -174,6 +186,11 @@ impl EnvSetup {
             if v.static_graph { ", static graph" } else { "" },
             if v.ag_in { "" } else { ", AG_IN off" },
             if v.is_ag { "" } else { ", IS_AG off" },
+            if self.smac_enemy_ids {
+                ", enemy ids"
+            } else {
+                ""
+            },
             match self.mode() {
                 ActionMode::Greedy => "greedy".to_string(),
                 ActionMode::Sampled { seed } => format!("sampled (seed {seed})"),
@@ -503,6 +520,9 @@ pub struct EnvArgs {
     /// IS_AG column off ("w/o IS_AG" models).
     #[arg(long)]
     pub no_is_ag: bool,
+    /// SMAC: enemy-id columns in the entity view (models trained with them).
+    #[arg(long)]
+    pub smac_enemy_ids: bool,
     /// Sample actions from the policy with this seed (default: greedy).
     #[arg(long)]
     pub sample: Option<u64>,
@@ -536,6 +556,7 @@ impl EnvArgs {
             no_is_ag: self.no_is_ag || base.no_is_ag,
             max_rows: self.max_rows,
             sample_seed: self.sample,
+            smac_enemy_ids: self.smac_enemy_ids || base.smac_enemy_ids,
         })
     }
 }

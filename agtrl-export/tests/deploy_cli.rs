@@ -381,6 +381,17 @@ fn run_config_fields_are_checked() {
     assert_eq!(ok.env, "tag");
     assert_eq!((ok.agents, ok.radius, ok.fov), (None, None, Some(120.0)));
     assert!(ok.static_graph && ok.no_ag_in && !ok.no_is_ag);
+    // SMAC runs trained with enemy-id columns are evaluated with them.
+    let ids = EnvSetup::from_run_config(r#"{"env": "smac:5m_vs_6m", "smac_enemy_ids": true}"#)
+        .expect("valid");
+    assert!(ids.smac_enemy_ids);
+    let plain = EnvSetup {
+        smac_enemy_ids: false,
+        ..ids.clone()
+    };
+    let (wide, narrow) = (ids.build().expect("env"), plain.build().expect("env"));
+    assert!(wide.spec().feat_dim > narrow.spec().feat_dim);
+    assert!(ids.describe(&*wide).contains("enemy ids"));
     for (bad, why) in [
         ("not json", "expected"),
         (r#"{"env": 3}"#, "`env` is not a string"),
