@@ -4,19 +4,13 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn agtrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_agtrl"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+mod common;
+use common::agtrl;
 
 fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("agtrl-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
+    common::tmp("cli", name)
 }
 
 /// A tiny Spread run: 2 copies × 25 steps per update.

@@ -3,23 +3,17 @@
 //! 1000..1200), so a trained policy plays exactly the scripted policies' battles.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use agtrl_env::smac::{Battle, SmacConfig, SmacEnv};
 use agtrl_env::{MultiAgentEnv, StepStatus};
 use agtrl_train::inference::EpisodeSeeds;
 
-fn agtrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_agtrl"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+mod common;
+use common::agtrl;
 
 fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("agtrl-smac-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
+    common::tmp("smac", name)
 }
 
 fn ok(o: &Output) {

@@ -2,19 +2,13 @@
 //! flags land in config.json, bad values are refused, old config.json files still load.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn agtrl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_agtrl"))
-        .args(args)
-        .output()
-        .expect("runs")
-}
+mod common;
+use common::agtrl;
 
 fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("agtrl-tagcli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
+    common::tmp("tagcli", name)
 }
 
 fn tiny_tag(out: &str, extra: &[&str]) -> Output {
