@@ -129,7 +129,48 @@ pub fn train(
             (ppo, 0.0)
         }
     };
-    let bar = if progress {
+    let mut last = (f64::NAN, f64::NAN);
+    let message = move |s: &crate::training::UpdateStats| {
+        if s.mean_return.is_finite() {
+            last = (s.mean_return, s.success);
+        }
+        format!(
+            "return {:.2} success {:.2} entropy {:.3}",
+            last.0, last.1, s.entropy
+        )
+    };
+    let limits = Limits {
+        progress,
+        max_updates,
+        time_limit_min,
+    };
+    drive(out, cfg, &mut learner, wall0, limits, message, Ppo::policy)
+}
+
+/// How long `train` runs in this invocation and whether it shows a progress bar.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Limits {
+    /// Show the progress bar (steps/s, return, ETA).
+    pub progress: bool,
+    /// Stop this invocation after this many updates (with a checkpoint).
+    pub max_updates: Option<u64>,
+    /// End the run after this many minutes of wall time.
+    pub time_limit_min: Option<f64>,
+}
+
+/// What `agtrl train` does once its learner (PPO or VD) is built or resumed: the progress
+/// bar, the update loop with checkpoints and limits, and the final greedy evaluation
+/// (`eval.json`). `message` is the progress bar's text after each update.
+pub(crate) fn drive<L: Learner>(
+    out: &Path,
+    cfg: &TrainConfig,
+    learner: &mut L,
+    wall0: f64,
+    limits: Limits,
+    mut message: impl FnMut(&crate::training::UpdateStats) -> String,
+    policy: impl FnOnce(&L) -> Policy,
+) -> anyhow::Result<()> {
+    let bar = if limits.progress {
         ProgressBar::new(cfg.steps)
     } else {
         ProgressBar::hidden()
@@ -142,40 +183,31 @@ pub fn train(
         .progress_chars("=> "),
     );
     bar.set_position(learner.env_steps());
-    let mut last_ret = f64::NAN;
-    let mut last_succ = f64::NAN;
     let mut on_update = |s: &crate::training::UpdateStats, _wall: f64| {
-        if s.mean_return.is_finite() {
-            last_ret = s.mean_return;
-            last_succ = s.success;
-        }
         bar.set_position(s.env_steps);
-        bar.set_message(format!(
-            "return {last_ret:.2} success {last_succ:.2} entropy {:.3}",
-            s.entropy
-        ));
+        bar.set_message(message(s));
     };
     let finished = run::train_loop_limited(
         out,
-        &mut learner,
+        learner,
         cfg,
         wall0,
-        max_updates,
-        time_limit_min.map(|m| m * 60.0),
+        limits.max_updates,
+        limits.time_limit_min.map(|m| m * 60.0),
         &mut on_update,
     )?;
     bar.finish();
     if !finished {
         println!(
             "stopped after {} updates with a checkpoint in {}; continue with --resume",
-            max_updates.unwrap_or(0),
+            limits.max_updates.unwrap_or(0),
             out.display()
         );
         return Ok(());
     }
     if cfg.final_eval_episodes > 0 {
         let device = crate::backend::device();
-        let policy = learner.policy();
+        let policy = policy(learner);
         let mut envs = build_envs(
             cfg,
             &EvalOverrides::default(),

@@ -52,7 +52,6 @@ pub mod replay;
 use std::path::Path;
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 pub use learner::{Vd, VdModel, VdState, agent_forward, lambda_returns};
@@ -60,10 +59,9 @@ pub use mixer::{Mixer, MixerConfig, MixerKind, Qmix, TransformerMixer};
 pub use replay::{Episode, EpisodeBuffer, EpisodeShape, ReplayError};
 
 use crate::config::TrainConfig;
-use crate::inference::{EvalOverrides, build_envs, evaluate};
+use crate::inference::{EvalOverrides, build_envs};
 use crate::run::{self, files};
 use crate::store::write_atomic;
-use crate::training::Learner;
 
 /// Value-decomposition hyperparameters; the defaults are the paper's Table 3 (the agent
 /// network's hidden 32 / 4 heads / 2 blocks live in [`TrainConfig`]).
@@ -357,72 +355,16 @@ pub fn cli_train(
             (Vd::new(vd, policy_cfg, envs, cfg.seed)?, 0.0)
         }
     };
-    let bar = if progress {
-        ProgressBar::new(cfg.steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_position(learner.env_steps());
-    let mut on_update = |s: &crate::training::UpdateStats, _wall: f64| {
-        bar.set_position(s.env_steps);
-        bar.set_message(format!(
+    let message = |s: &crate::training::UpdateStats| {
+        format!(
             "return {:.2} success {:.2} eps {:.3} td {:.4}",
             s.mean_return, s.success, s.entropy, s.policy_loss
-        ));
+        )
     };
-    let finished = run::train_loop_limited(
-        out,
-        &mut learner,
-        cfg,
-        wall0,
+    let limits = crate::cli::Limits {
+        progress,
         max_updates,
-        time_limit_min.map(|m| m * 60.0),
-        &mut on_update,
-    )?;
-    bar.finish();
-    if !finished {
-        println!(
-            "stopped after {} updates with a checkpoint in {}; continue with --resume",
-            max_updates.unwrap_or(0),
-            out.display()
-        );
-        return Ok(());
-    }
-    if cfg.final_eval_episodes > 0 {
-        let device = crate::backend::device();
-        let policy = learner.policy();
-        let mut envs = build_envs(
-            cfg,
-            &EvalOverrides::default(),
-            cfg.final_eval_episodes.min(25),
-        )?;
-        let report = evaluate(
-            &policy,
-            &mut envs,
-            cfg.final_eval_episodes,
-            1,
-            &device,
-            &cfg.env,
-        )?;
-        println!(
-            "greedy eval over {} episodes: mean per-agent return {:.3} ± {:.3}, {} {:.3}",
-            report.episodes,
-            report.mean_return,
-            report.std_return,
-            report.success_name,
-            report.success
-        );
-        let path = out.join(files::EVAL);
-        write_atomic(&path, serde_json::to_string_pretty(&report)?.as_bytes())?;
-        println!("wrote {}", path.display());
-    }
-    println!("run folder: {}", out.display());
-    Ok(())
+        time_limit_min,
+    };
+    crate::cli::drive(out, cfg, &mut learner, wall0, limits, message, Vd::policy)
 }
