@@ -157,20 +157,20 @@ impl RunEvals {
 
 /// Mean and sample standard deviation (n − 1; `None` for a single value).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Spread {
+pub struct MeanStd {
     /// Mean over the runs.
     pub mean: f64,
     /// Sample standard deviation over the runs.
     pub std: Option<f64>,
 }
 
-impl Spread {
+impl MeanStd {
     fn of(xs: &[f64]) -> Self {
         let n = xs.len() as f64;
         let mean = xs.iter().sum::<f64>() / n;
         let std = (xs.len() > 1)
             .then(|| (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
-        Spread { mean, std }
+        MeanStd { mean, std }
     }
 }
 
@@ -186,9 +186,9 @@ pub struct Row {
     /// Episodes per evaluation (the smallest, if they differ).
     pub episodes: usize,
     /// The mean per-agent return, over seeds.
-    pub mean_return: Spread,
+    pub mean_return: MeanStd,
     /// The success measure, over seeds.
-    pub success: Spread,
+    pub success: MeanStd,
     /// Its name (POL, capture rate, win rate).
     pub success_name: String,
     /// Each seed's mean return, in `seeds` order.
@@ -218,8 +218,8 @@ pub fn summarise(runs: &[RunEvals]) -> Vec<Row> {
                 condition: condition.to_string(),
                 seeds: members.iter().map(|(s, _)| *s).collect(),
                 episodes: members.iter().map(|(_, e)| e.episodes).min().unwrap_or(0),
-                mean_return: Spread::of(&returns),
-                success: Spread::of(&success),
+                mean_return: MeanStd::of(&returns),
+                success: MeanStd::of(&success),
                 success_name: members[0].1.success_name.clone(),
                 per_seed_return: returns,
             }
@@ -227,7 +227,7 @@ pub fn summarise(runs: &[RunEvals]) -> Vec<Row> {
         .collect()
 }
 
-fn fmt(s: &Spread, digits: usize) -> String {
+fn fmt(s: &MeanStd, digits: usize) -> String {
     match s.std {
         Some(sd) => format!("{:.*} ± {:.*}", digits, s.mean, digits, sd),
         None => format!("{:.*}", digits, s.mean),
