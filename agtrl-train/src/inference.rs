@@ -31,6 +31,9 @@ pub struct EvalOverrides {
     pub agents: Option<usize>,
     /// Field of view in degrees.
     pub fov: Option<f32>,
+    /// SMAC: the built-in opponent (default: the one the run trained against).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
 }
 
 /// The entity view a run trains (or evaluates) with.
@@ -55,6 +58,7 @@ pub fn build_envs(
         n_agents: ov.agents.or(cfg.agents),
         tag_shaping: cfg.tag_shaping,
         smac_enemy_ids: cfg.smac_enemy_ids.then_some(true),
+        smac_opponent: ov.smac_opponent.or(cfg.smac_opponent),
         ..EnvOptions::default()
     };
     let view = view_for(cfg, ov);

@@ -209,3 +209,104 @@ fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&bad);
 }
+
+/// `--smac-opponent`: training records it in config.json, evaluation plays against it by
+/// default and `agtrl eval --smac-opponent` against another one (its own file name); an
+/// unknown name and a non-SMAC environment are refused.
+#[test]
+fn smac_opponent_trains_into_the_config_and_eval_can_override_it() {
+    let out = tmp("opponent");
+    let o = out.to_str().unwrap();
+    ok(&agtrl(&[
+        "train",
+        "--env",
+        "smac:5m_vs_6m",
+        "--steps",
+        "140",
+        "--seed",
+        "4",
+        "--out",
+        o,
+        "--n-envs",
+        "2",
+        "--rollout-len",
+        "70",
+        "--eval-episodes",
+        "0",
+        "--quiet",
+        "--smac-opponent",
+        "nearest",
+    ]));
+    let cfg = agtrl_train::run::load_config(&out).unwrap();
+    assert_eq!(
+        cfg.smac_opponent,
+        Some(agtrl_env::smac::OpponentAi::Nearest)
+    );
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--run",
+            o,
+            "--episodes",
+            "4",
+            "--episode-seeds",
+            "1000",
+        ];
+        args.extend_from_slice(extra);
+        let r = agtrl(&args);
+        ok(&r);
+        String::from_utf8_lossy(&r.stdout).into_owned()
+    };
+    eval(&[]);
+    let printed = eval(&["--smac-opponent", "focus-fire"]);
+    assert!(
+        printed.contains("smac opponent") && printed.contains("focus-fire"),
+        "{printed}"
+    );
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join(name)).unwrap()).unwrap()
+    };
+    let own = read("eval-ep4-seeds1000.json");
+    let other = read("eval-ep4-seeds1000-vs-focus-fire.json");
+    assert!(own["overrides"].get("smac_opponent").is_none());
+    assert_eq!(other["overrides"]["smac_opponent"], "focus-fire");
+    // A config written before the option existed still loads (the default opponent).
+    let mut old: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    old.as_object_mut().unwrap().remove("smac_opponent");
+    std::fs::write(out.join("config.json"), old.to_string()).unwrap();
+    assert_eq!(
+        agtrl_train::run::load_config(&out).unwrap().smac_opponent,
+        None
+    );
+    // Bad input: an unknown opponent, and an opponent for a non-SMAC environment.
+    let e = agtrl(&[
+        "eval",
+        "--run",
+        o,
+        "--episodes",
+        "2",
+        "--smac-opponent",
+        "sticky",
+    ]);
+    assert!(!e.status.success());
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(err.contains("focus-fire, nearest"), "{err}");
+    let bad = tmp("opponent-spread");
+    let e = agtrl(&[
+        "train",
+        "--env",
+        "spread",
+        "--steps",
+        "50",
+        "--out",
+        bad.to_str().unwrap(),
+        "--smac-opponent",
+        "nearest",
+    ]);
+    assert!(!e.status.success());
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(err.contains("smac_opponent"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&bad);
+}

@@ -24,6 +24,9 @@ pub struct EnvOptions {
     /// SMAC: enemy-id columns in the entity view (see
     /// [`SmacEnv::set_enemy_ids`](crate::smac::SmacEnv::set_enemy_ids)); default off.
     pub smac_enemy_ids: Option<bool>,
+    /// SMAC: the built-in opponent (see [`OpponentAi`](crate::smac::OpponentAi)); default
+    /// focus fire.
+    pub smac_opponent: Option<crate::smac::OpponentAi>,
 }
 
 /// Build the environment called `name`: `spread`, `tag` or `smac:<scenario>`.
@@ -40,6 +43,14 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
         return Err(EnvError::InvalidParam {
             name: "smac_enemy_ids",
             reason: format!("only the smac:<scenario> environments have enemy ids, not {name}"),
+        });
+    }
+    if opts.smac_opponent.is_some() && !name.starts_with("smac:") {
+        return Err(EnvError::InvalidParam {
+            name: "smac_opponent",
+            reason: format!(
+                "only the smac:<scenario> environments have an opponent AI, not {name}"
+            ),
         });
     }
     match name {
@@ -97,7 +108,11 @@ fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv 
             reason: format!("not configurable for smac:{scenario} (the map fixes it)"),
         });
     }
-    let mut env = crate::smac::SmacEnv::new(scenario, crate::smac::SmacConfig::default())?;
+    let config = crate::smac::SmacConfig {
+        opponent: opts.smac_opponent.unwrap_or_default(),
+        ..crate::smac::SmacConfig::default()
+    };
+    let mut env = crate::smac::SmacEnv::new(scenario, config)?;
     if let Some(on) = opts.smac_enemy_ids {
         env.set_enemy_ids(on)?;
     }

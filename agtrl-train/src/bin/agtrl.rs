@@ -172,6 +172,9 @@ struct TrainArgs {
     /// attack action hits which enemy it sees (off by default).
     #[arg(long)]
     smac_enemy_ids: bool,
+    /// SMAC: the built-in opponent to train against (default: focus-fire).
+    #[arg(long, value_parser = parse_opponent)]
+    smac_opponent: Option<agtrl_env::smac::OpponentAi>,
     /// Warm start the actor by behaviour cloning a scripted teacher before PPO (tag: chase).
     #[arg(long, value_parser = ["chase"])]
     warm_start: Option<String>,
@@ -226,6 +229,9 @@ struct EvalArgs {
     /// Field of view in degrees.
     #[arg(long)]
     fov: Option<f32>,
+    /// SMAC: evaluate against this built-in opponent (default: the run's).
+    #[arg(long, value_parser = parse_opponent)]
+    smac_opponent: Option<agtrl_env::smac::OpponentAi>,
     /// Evaluation seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -236,6 +242,10 @@ struct EvalArgs {
     /// JSON output (default: RUN/eval-<settings>.json).
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+fn parse_opponent(s: &str) -> Result<agtrl_env::smac::OpponentAi, String> {
+    s.parse().map_err(|e: agtrl_env::EnvError| e.to_string())
 }
 
 fn parse_ablation(s: &str) -> Result<agtrl_train::config::Ablation, String> {
@@ -328,6 +338,7 @@ fn main() -> ExitCode {
                 cfg.tag_shaping = Some(v);
             }
             cfg.smac_enemy_ids = a.smac_enemy_ids;
+            cfg.smac_opponent = a.smac_opponent;
             if let Some(t) = a.warm_start {
                 let mut bc = agtrl_train::bc::BcConfig {
                     teacher: t,
@@ -367,6 +378,7 @@ fn main() -> ExitCode {
                 drop_edges: a.drop_edges,
                 agents: a.agents,
                 fov: a.fov,
+                smac_opponent: a.smac_opponent,
             };
             cli::eval(
                 &a.run,

@@ -73,7 +73,11 @@ pub struct SmacConfig {
 
 /// Target choice of the built-in opponent (movement is the same: walk straight towards
 /// our nearest unit until one is within [`SHOOT_RANGE`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+///
+/// Names (serde, [`FromStr`](core::str::FromStr), [`OpponentAi::name`]): `focus-fire`,
+/// `nearest`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum OpponentAi {
     /// Every step, attack the weakest (lowest health + shield) of our units within
     /// [`SHOOT_RANGE`] — the same rule as [`ScriptedPolicy`](super::ScriptedPolicy), so a
@@ -86,6 +90,34 @@ pub enum OpponentAi {
     /// SMAC's built-in AI does, and open to SMAC's classic exploit (a damaged unit that
     /// retreats drags its attackers after it, out of the fight).
     Nearest,
+}
+
+impl OpponentAi {
+    /// Every opponent, in declaration order.
+    pub const ALL: [OpponentAi; 2] = [OpponentAi::FocusFire, OpponentAi::Nearest];
+
+    /// The opponent's name (`focus-fire`, `nearest`), as parsed by `from_str`.
+    pub fn name(self) -> &'static str {
+        match self {
+            OpponentAi::FocusFire => "focus-fire",
+            OpponentAi::Nearest => "nearest",
+        }
+    }
+}
+
+impl core::str::FromStr for OpponentAi {
+    type Err = EnvError;
+
+    /// `focus-fire` or `nearest`; anything else is [`EnvError::InvalidParam`] naming both.
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        Self::ALL
+            .into_iter()
+            .find(|o| o.name() == s)
+            .ok_or_else(|| EnvError::InvalidParam {
+                name: "smac_opponent",
+                reason: format!("unknown opponent {s:?}; valid: focus-fire, nearest"),
+            })
+    }
 }
 
 impl Default for SmacConfig {
