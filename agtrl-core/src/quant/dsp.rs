@@ -10,8 +10,23 @@
 //! bit-for-bit check runs the assembly end to end). LLVM does not form `SMLAD` from plain
 //! Rust over int8 data (it emits `SMLABB` per MAC), hence the assembly.
 //!
-//! This is the only module of agtrl-core with `unsafe`: register-only `asm!` blocks (no memory,
-//! no stack), each with its `SAFETY` note.
+//! It also holds the one `asm!` kernel that loads memory, [`dot_rows_i16_i8`] (4 or 8 rows of
+//! int16 activations × one int8 weight row, CMSIS-NN style: word loads, `SXTB16`, `SMLAD`).
+//!
+//! # The rule for `unsafe` here
+//! This is the only module of agtrl-core with `unsafe`. Two kinds of block are allowed:
+//! * **register-only** `asm!` (no memory, no stack): the single-instruction wrappers;
+//! * **memory-reading kernels** (a project decision of session 4, for the ≤ 1.5 instructions
+//!   per MAC aim of issue 6), under four conditions: compiled only for
+//!   `cfg(all(target_arch = "arm", agtrl_dsp))` with the portable Rust unchanged for every
+//!   other target; every bound proved in safe Rust before the block — here by the argument
+//!   types (references to fixed-size arrays) plus a checked alignment, so no input can make
+//!   the block read out of bounds, fault or panic; results bit for bit equal to the portable
+//!   path (the firmware's host comparison and the pinned int8 tests); and the firmware's
+//!   start-up self-test runs the block against the portable path.
+//!
+//! Each block carries its `SAFETY` argument. (`target_feature = "dsp"` is not reported by
+//! stable Rust for Arm targets, hence `agtrl_dsp` from `build.rs`.)
 //!
 //! ```
 //! use agtrl_core::quant::dsp::{smlad, sxtb16, sxtb16_ror8};
@@ -106,6 +121,258 @@ pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
     }
 }
 
+/// The int8 weight word `w` of channel `c` split into natural-order int16 pairs
+/// `(w0, w1)`, `(w2, w3)` as the memory kernels below do it (`SXTB16` ×2, `PKHBT`, `PKHTB`).
+#[inline(always)]
+fn split_natural_portable(w: &[u8; 4]) -> (u32, u32) {
+    let w = u32::from_le_bytes(*w);
+    let (e, o) = (sxtb16_portable(w), sxtb16_portable(w.rotate_right(8)));
+    (pack_lo(e, o), pack_hi(e, o))
+}
+
+/// Portable [`dot_rows_i16_i8`]: `bias + Σ_k x[r][k]·w[k]` for each of the `N` rows, wrapping,
+/// in the same pairs as the assembly (the order does not matter: the sum wraps exactly).
+#[inline(always)]
+pub fn dot_rows_i16_i8_portable<const N: usize, const K4: usize>(
+    x: &[[[i16; 4]; K4]; N],
+    w: &[[u8; 4]; K4],
+    bias: i32,
+) -> [i32; N] {
+    let mut acc = [bias; N];
+    for (a, row) in acc.iter_mut().zip(x) {
+        for (c, wc) in row.iter().zip(w) {
+            let (lo, hi) = split_natural_portable(wc);
+            let xlo = u32::from(c[0] as u16) | u32::from(c[1] as u16) << 16;
+            let xhi = u32::from(c[2] as u16) | u32::from(c[3] as u16) << 16;
+            *a = smlad_portable(xhi, hi, smlad_portable(xlo, lo, *a));
+        }
+    }
+    acc
+}
+
+/// `bias + Σ_k x[r][k]·w[k]` for `N` rows of `4·K4` int16 activations against one int8 weight
+/// row, into `out` (wrapping int32, exactly [`dot_rows_i16_i8_portable`]): the inner kernel of
+/// the int8 linear layers.
+///
+/// Runs [`dot_rows_i16_i8_asm`] when it can (Armv7E-M, `N` = 4 or 8, `K4` = 8 or 16, both
+/// buffers 4-byte aligned), else the portable Rust.
+#[inline(always)]
+pub fn dot_rows_i16_i8<const N: usize, const K4: usize>(
+    x: &[[[i16; 4]; K4]; N],
+    w: &[[u8; 4]; K4],
+    bias: i32,
+    out: &mut [i32; N],
+) {
+    if !dot_rows_i16_i8_asm(x, w, bias, out) {
+        *out = dot_rows_i16_i8_portable(x, w, bias);
+    }
+}
+
+/// The `asm!` kernel behind [`dot_rows_i16_i8`]; `false` (and `out` untouched) when it does
+/// not apply: not Armv7E-M, a shape other than `N` ∈ {4, 8} × `K4` ∈ {8, 16} (in_features
+/// 32 / 64), or a base pointer that is not 4-byte aligned. Public so that the firmware's
+/// self-test can prove it ran and equals the portable path.
+///
+/// One fully unrolled block per shape: per four inputs one `LDR` of the weight word, `SXTB16`
+/// ×2 + `PKHBT` + `PKHTB` to natural int16 pairs, then per row one `LDRD` of four activations
+/// and two `SMLAD`; the bias enters as the first `SMLAD`'s addend and the accumulators leave
+/// with one `STM`. 8 rows: 29 instructions per 32 MACs (0.91 per MAC), 4 rows: 17 per 16.
+#[inline(always)]
+pub fn dot_rows_i16_i8_asm<const N: usize, const K4: usize>(
+    x: &[[[i16; 4]; K4]; N],
+    w: &[[u8; 4]; K4],
+    bias: i32,
+    out: &mut [i32; N],
+) -> bool {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let aligned = (x.as_ptr() as usize | w.as_ptr() as usize).is_multiple_of(4);
+        aligned && asm_rows::dot_rows(x, w, bias, out)
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let _ = (x, w, bias, out);
+        false
+    }
+}
+
+/// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
+#[cfg(all(target_arch = "arm", agtrl_dsp))]
+mod asm_rows {
+    /// Weight word `s` of the row at `r1` split into `(w0, w1)` → r4, `(w2, w3)` → r5, with r2
+    /// as the temporary.
+    #[rustfmt::skip]
+    macro_rules! split {
+        ($s:literal) => {
+            concat!(
+                "ldr r2, [r1, #(4*", $s, ")]\n",
+                "sxtb16 r5, r2\n",
+                "sxtb16 r2, r2, ror #8\n",
+                "pkhbt r4, r5, r2, lsl #16\n",
+                "pkhtb r5, r2, r5, asr #16\n",
+            )
+        };
+    }
+    /// Row `r` (byte stride `rs`) at step `s`: `LDRD` of activations `4s..4s+4` into r2/r3,
+    /// two `SMLAD` into `acc`, the first one adding to `init` (the bias register at step 0).
+    #[rustfmt::skip]
+    macro_rules! row {
+        ($s:literal, $rs:literal, $r:literal, $acc:literal, $init:literal) => {
+            concat!(
+                "ldrd r2, r3, [r0, #(8*", $s, "+", $rs, "*", $r, ")]\n",
+                "smlad ", $acc, ", r2, r4, ", $init, "\n",
+                "smlad ", $acc, ", r3, r5, ", $acc, "\n",
+            )
+        };
+    }
+    /// One step of the 8-row tile (accumulators r6–r12, lr). `first` (step 0) starts every
+    /// row from the bias in lr; later steps accumulate into each row's register.
+    macro_rules! step8 {
+        (first, $rs:literal) => {
+            concat!(
+                split!(0),
+                row!(0, $rs, 0, "r6", "lr"),
+                row!(0, $rs, 1, "r7", "lr"),
+                row!(0, $rs, 2, "r8", "lr"),
+                row!(0, $rs, 3, "r9", "lr"),
+                row!(0, $rs, 4, "r10", "lr"),
+                row!(0, $rs, 5, "r11", "lr"),
+                row!(0, $rs, 6, "r12", "lr"),
+                row!(0, $rs, 7, "lr", "lr"),
+            )
+        };
+        ($s:literal, $rs:literal) => {
+            concat!(
+                split!($s),
+                row!($s, $rs, 0, "r6", "r6"),
+                row!($s, $rs, 1, "r7", "r7"),
+                row!($s, $rs, 2, "r8", "r8"),
+                row!($s, $rs, 3, "r9", "r9"),
+                row!($s, $rs, 4, "r10", "r10"),
+                row!($s, $rs, 5, "r11", "r11"),
+                row!($s, $rs, 6, "r12", "r12"),
+                row!($s, $rs, 7, "lr", "lr"),
+            )
+        };
+    }
+    /// One step of the 4-row tile (accumulators r8, r10, r11, r12; bias in r12).
+    macro_rules! step4 {
+        (first, $rs:literal) => {
+            concat!(
+                split!(0),
+                row!(0, $rs, 0, "r8", "r12"),
+                row!(0, $rs, 1, "r10", "r12"),
+                row!(0, $rs, 2, "r11", "r12"),
+                row!(0, $rs, 3, "r12", "r12"),
+            )
+        };
+        ($s:literal, $rs:literal) => {
+            concat!(
+                split!($s),
+                row!($s, $rs, 0, "r8", "r8"),
+                row!($s, $rs, 1, "r10", "r10"),
+                row!($s, $rs, 2, "r11", "r11"),
+                row!($s, $rs, 3, "r12", "r12"),
+            )
+        };
+    }
+    /// The 8-row tile for one row stride (bytes) and the steps after the first. r6, r7 and r9
+    /// (base pointer, Thumb frame pointer, platform register: not nameable as operands) are
+    /// saved with the output pointer and restored; the accumulators leave with one `STM`.
+    macro_rules! tile8 {
+        ($x:ident, $w:ident, $bias:ident, $out:ident, $rs:literal, [$($s:literal)*]) => {{
+            // SAFETY: see `dot_rows`.
+            unsafe {
+                core::arch::asm!(
+                    "push {{r3, r6, r7, r9}}",
+                    step8!(first, $rs),
+                    $( step8!($s, $rs), )*
+                    "ldr r0, [sp]",
+                    "stm r0, {{r6-r12, lr}}",
+                    "pop {{r3, r6, r7, r9}}",
+                    inout("r0") $x.as_ptr() => _,
+                    in("r1") $w.as_ptr(),
+                    out("r2") _,
+                    inout("r3") $out.as_mut_ptr() => _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    out("r10") _,
+                    out("r11") _,
+                    out("r12") _,
+                    inout("lr") $bias => _,
+                );
+            }
+        }};
+    }
+    /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
+    /// pointer waits in lr.
+    macro_rules! tile4 {
+        ($x:ident, $w:ident, $bias:ident, $out:ident, $rs:literal, [$($s:literal)*]) => {{
+            // SAFETY: see `dot_rows`.
+            unsafe {
+                core::arch::asm!(
+                    step4!(first, $rs),
+                    $( step4!($s, $rs), )*
+                    "stm lr, {{r8, r10, r11, r12}}",
+                    in("r0") $x.as_ptr(),
+                    in("r1") $w.as_ptr(),
+                    out("r2") _,
+                    out("r3") _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    out("r10") _,
+                    out("r11") _,
+                    inout("r12") $bias => _,
+                    in("lr") $out.as_mut_ptr(),
+                    options(nostack),
+                );
+            }
+        }};
+    }
+
+    /// The `asm!` tiles into `out`: `true` for `N` = 4 / 8 and `K4` = 8 / 16, else `false`
+    /// (nothing run).
+    ///
+    /// # Safety argument (why the blocks are sound for every input)
+    /// * **Reads in bounds**: `x` and `w` are references to arrays, so all `N·K4·8`
+    ///   activation bytes and `K4·4` weight bytes are readable for the whole block. Step `s`
+    ///   of row `r` reads bytes `8s + 8K4·r .. + 8` of `x` (`s < K4`, `r < N`: the last read
+    ///   ends at `8K4·N`, the array's size) and bytes `4s .. 4s + 4` of `w`. The offsets are
+    ///   assembler constants of the arm that matches `(N, K4)`, at most `8·15 + 128·7 = 1016`,
+    ///   inside `LDRD`'s immediate range (0–1020). The match is on the same `N` / `K4` the
+    ///   references' types carry, so no arm reads past its arrays.
+    /// * **Alignment**: `LDRD` faults on a misaligned address; the caller
+    ///   ([`super::dot_rows_i16_i8_asm`]) checked that both base pointers are 4-byte aligned,
+    ///   and every offset is a multiple of 4.
+    /// * **Writes**: only `out` (one `STM` of `N` words at its start: exactly the array, which
+    ///   the `&mut` makes exclusive) and registers. Every register the block changes is
+    ///   declared (`out` / `inout`) or — r6, r7, r9, which cannot be named as operands —
+    ///   pushed first and popped last, so `sp` and those registers end as they began. The
+    ///   8-row block uses the stack for that (no `nostack`); nothing else touches memory.
+    /// * **Flags**: `SMLAD` may set the sticky Q flag; no block claims `preserves_flags`.
+    /// * **Arithmetic**: `SMLAD` wraps modulo 2^32 like [`super::smlad_portable`]; wrapping
+    ///   addition is associative, so the result equals the portable sum bit for bit (the
+    ///   firmware self-test and the pinned int8 tests check it).
+    #[inline(always)]
+    pub(super) fn dot_rows<const N: usize, const K4: usize>(
+        x: &[[[i16; 4]; K4]; N],
+        w: &[[u8; 4]; K4],
+        bias: i32,
+        out: &mut [i32; N],
+    ) -> bool {
+        match (N, K4) {
+            (8, 8) => tile8!(x, w, bias, out, 64, [1 2 3 4 5 6 7]),
+            (8, 16) => tile8!(x, w, bias, out, 128, [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15]),
+            (4, 8) => tile4!(x, w, bias, out, 64, [1 2 3 4 5 6 7]),
+            (4, 16) => tile4!(x, w, bias, out, 128, [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15]),
+            _ => return false,
+        }
+        true
+    }
+}
+
 /// Portable `SMLALD`.
 #[inline(always)]
 pub fn smlald_portable(a: u32, b: u32, acc: i64) -> i64 {
@@ -149,6 +416,41 @@ mod tests {
     /// The low 32 bits of the crate's SplitMix64 stream: enough for test inputs.
     fn next(s: &mut crate::rng::Rng) -> u32 {
         s.next_u64() as u32
+    }
+
+    /// The memory kernel's portable definition (and, on the host, the wrapper, which falls
+    /// back to it) equals the scalar wrapping sum, extremes included.
+    #[test]
+    fn dot_rows_equal_the_scalar_sum() {
+        fn check<const N: usize, const K4: usize>(s: &mut crate::rng::Rng) {
+            for t in 0..200 {
+                let mut x = [[[0i16; 4]; K4]; N];
+                let mut w = [[0u8; 4]; K4];
+                for v in x.iter_mut().flatten().flatten() {
+                    *v = if t % 4 == 0 { i16::MIN } else { next(s) as i16 };
+                }
+                for v in w.iter_mut().flatten() {
+                    *v = if t % 4 == 0 { 0x80 } else { next(s) as u8 };
+                }
+                let bias = next(s) as i32;
+                let want: [i32; N] = core::array::from_fn(|r| {
+                    let xs = x[r].as_flattened();
+                    xs.iter().zip(w.as_flattened()).fold(bias, |a, (p, q)| {
+                        a.wrapping_add(i32::from(*p) * i32::from(*q as i8))
+                    })
+                });
+                assert_eq!(dot_rows_i16_i8_portable(&x, &w, bias), want);
+                let mut got = [0; N];
+                dot_rows_i16_i8(&x, &w, bias, &mut got);
+                assert_eq!(got, want);
+            }
+        }
+        let mut s = crate::rng::Rng::new(11);
+        check::<8, 8>(&mut s);
+        check::<8, 16>(&mut s);
+        check::<4, 8>(&mut s);
+        check::<4, 16>(&mut s);
+        check::<3, 5>(&mut s);
     }
 
     #[test]

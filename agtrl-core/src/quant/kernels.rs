@@ -18,6 +18,8 @@
 
 use core::ops::Range;
 
+#[cfg(all(target_arch = "arm", agtrl_dsp))]
+use super::dsp::dot_rows_i16_i8;
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
@@ -411,6 +413,7 @@ fn tile41_chunks(x: [&[[i16; 4]]; 4], w: &[[u8; 4]], acc: [i32; 4]) -> [i32; 4] 
 
 /// Four rows × one channel, `K4` chunks of four per row known at compile time: the row
 /// offsets become immediates, so one activation pointer serves all four rows.
+#[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
 #[inline(always)]
 fn tile41_fixed<const K4: usize>(x: [&[[i16; 4]; K4]; 4], w: &[[u8; 4]; K4], b: i32) -> [i32; 4] {
     let [x0, x1, x2, x3] = x;
@@ -427,6 +430,52 @@ fn tile41_fixed<const K4: usize>(x: [&[[i16; 4]; K4]; 4], w: &[[u8; 4]; K4], b: 
 
 /// Rows of one channel accumulated before they are requantized and stored together.
 const BLOCK: usize = 16;
+
+/// The accumulators `bias + Σ x·w` of the rows of `blk` (at most [`BLOCK`]) for one channel
+/// into `acc[..blk.len()]`.
+///
+/// Armv7E-M: 8-row then 4-row tiles through the `asm!` kernel [`dot_rows_i16_i8`] (word loads,
+/// `SMLAD`), single rows in Rust. Every other target: 4-row tiles and single rows in Rust.
+#[inline(always)]
+fn block_accs<const K4: usize>(
+    blk: &[[[i16; 4]; K4]],
+    w: &[[u8; 4]; K4],
+    b: i32,
+    acc: &mut [i32; BLOCK],
+) {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let (octs, rest) = blk.as_chunks::<8>();
+        let (acc8, _) = acc.as_chunks_mut::<8>();
+        for (x, a) in octs.iter().zip(acc8.iter_mut()) {
+            dot_rows_i16_i8(x, w, b, a);
+        }
+        let done = 8 * octs.len();
+        let (quads, singles) = rest.as_chunks::<4>();
+        let tail = acc.get_mut(done..).unwrap_or(&mut []);
+        let (acc4, _) = tail.as_chunks_mut::<4>();
+        for (x, a) in quads.iter().zip(acc4.iter_mut()) {
+            dot_rows_i16_i8(x, w, b, a);
+        }
+        let done = done + 4 * quads.len();
+        for (x, a) in singles.iter().zip(acc.iter_mut().skip(done)) {
+            *a = tile11_chunks(x, w, b);
+        }
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let mut quads = blk.chunks_exact(4);
+        for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
+            if let [x0, x1, x2, x3] = quad {
+                *a = tile41_fixed([x0, x1, x2, x3], w, b);
+            }
+        }
+        let done = blk.len() - quads.remainder().len();
+        for (x, a) in quads.remainder().iter().zip(acc.iter_mut().skip(done)) {
+            *a = tile11_chunks(x, w, b);
+        }
+    }
+}
 
 /// Requantizes and stores the accumulators of rows `r0..r0 + acc.len()` of one output column:
 /// the channel's requantization kind and the clamp are chosen once, outside the row loop.
@@ -574,16 +623,7 @@ impl LinearQ<'_> {
             let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
             let mut r = 0;
             for blk in xrows.chunks(BLOCK) {
-                let mut quads = blk.chunks_exact(4);
-                for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
-                    if let [x0, x1, x2, x3] = quad {
-                        *a = tile41_fixed([x0, x1, x2, x3], w, b);
-                    }
-                }
-                let done = blk.len() - quads.remainder().len();
-                for (x, a) in quads.remainder().iter().zip(acc.iter_mut().skip(done)) {
-                    *a = tile11_chunks(x, w, b);
-                }
+                block_accs(blk, w, b, &mut acc);
                 store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
                 r += blk.len();
             }

@@ -278,7 +278,87 @@ fn dsp_selftest() -> bool {
         bad += u32::from(smlald(x, y, acc64) != smlald_portable(x, y, acc64));
     }
     hprintln!("AGTRL dsp-selftest inputs={} mismatches={}", n, bad);
-    bad == 0
+    let tiles = [
+        dot_rows_selftest::<8, 8>(&mut rng),
+        dot_rows_selftest::<8, 16>(&mut rng),
+        dot_rows_selftest::<4, 8>(&mut rng),
+        dot_rows_selftest::<4, 16>(&mut rng),
+    ];
+    let (runs, tile_bad) = tiles
+        .iter()
+        .fold((0, 0), |(r, b), (ran, wrong)| (r + ran, b + wrong));
+    hprintln!(
+        "AGTRL dsp-selftest kernel=dot_rows_i16_i8 asm-runs={} mismatches={}",
+        runs,
+        tile_bad
+    );
+    bad == 0 && tile_bad == 0 && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
+}
+
+/// Random tiles per shape in [`dot_rows_selftest`].
+const DOT_ROWS_TRIALS: u32 = 500;
+
+/// Activations with the 4-byte alignment the `asm!` kernel needs (and one misaligned view).
+#[repr(C, align(8))]
+struct Tile<const N: usize, const K4: usize> {
+    x: [[[i16; 4]; K4]; N],
+    spare: [i16; 4],
+    w: [[u8; 4]; K4],
+}
+
+/// `dot_rows_i16_i8_asm` (the `asm!` kernel that loads memory) against the portable Rust on
+/// [`DOT_ROWS_TRIALS`] random `N × 4·K4` tiles, a third of them with extreme values
+/// (-32768 × -128 everywhere: the largest lane products), plus the
+/// fallback on a misaligned activation view. Returns (asm runs, mismatches).
+fn dot_rows_selftest<const N: usize, const K4: usize>(
+    rng: &mut agtrl_core::rng::Rng,
+) -> (u32, u32) {
+    use agtrl_core::quant::dsp::{dot_rows_i16_i8, dot_rows_i16_i8_asm, dot_rows_i16_i8_portable};
+    let mut t = Tile::<N, K4> {
+        x: [[[0; 4]; K4]; N],
+        spare: [0; 4],
+        w: [[0; 4]; K4],
+    };
+    let (mut runs, mut bad) = (0u32, 0u32);
+    for trial in 0..DOT_ROWS_TRIALS {
+        let extreme = trial % 3 == 0;
+        for v in t.x.iter_mut().flatten().flatten() {
+            *v = if extreme {
+                i16::MIN
+            } else {
+                rng.next_u32() as i16
+            };
+        }
+        for v in t.w.iter_mut().flatten() {
+            *v = if extreme { 0x80 } else { rng.next_u32() as u8 };
+        }
+        let bias = rng.next_u32() as i32;
+        let want = dot_rows_i16_i8_portable(&t.x, &t.w, bias);
+        let mut got = [0i32; N];
+        if dot_rows_i16_i8_asm(&t.x, &t.w, bias, &mut got) {
+            runs += 1;
+        }
+        bad += u32::from(got != want);
+    }
+    // A view one i16 into the buffer is misaligned: the asm must decline and the wrapper
+    // must still give the portable result.
+    let flat = t.x.as_flattened().as_flattened();
+    if let Some(x) = flat.get(1..).and_then(|v| {
+        v.as_chunks::<4>()
+            .0
+            .as_chunks::<K4>()
+            .0
+            .as_chunks::<N>()
+            .0
+            .first()
+    }) {
+        let mut got = [0i32; N];
+        bad += u32::from(dot_rows_i16_i8_asm(x, &t.w, 7, &mut got));
+        dot_rows_i16_i8(x, &t.w, 7, &mut got);
+        bad += u32::from(got != dot_rows_i16_i8_portable(x, &t.w, 7));
+    }
+    let _ = t.spare;
+    (runs, bad)
 }
 
 #[entry]
