@@ -79,6 +79,14 @@ pub fn train(
         }
         bc.validate().map_err(anyhow::Error::msg)?;
     }
+    if let Some(h) = &cfg.handicap {
+        h.validate().map_err(anyhow::Error::msg)?;
+        // Refuse an environment without a handicap before anything is written.
+        build_envs(cfg, &EvalOverrides::default(), 1)
+            .context("cannot build the environment")?
+            .set_handicap(h.start)
+            .context("--handicap")?;
+    }
     if cfg.algo.starts_with("vd") {
         return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
     }

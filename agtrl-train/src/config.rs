@@ -218,6 +218,50 @@ pub struct TrainConfig {
     /// evaluates against another one.
     #[serde(default)]
     pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// Curriculum: train on an easier version of the task first (`None` = off); see
+    /// [`Handicap`].
+    #[serde(default)]
+    pub handicap: Option<Handicap>,
+}
+
+/// A training curriculum (`config.json` → `"handicap"`, `agtrl train --handicap START
+/// [--handicap-until F]`): the training environments' handicap level
+/// ([`agtrl_env::MultiAgentEnv::set_handicap`]; SMAC: the enemies' start-health fraction)
+/// rises linearly from `start` at step 0 to 1 (the real task) at `until` × the run's steps,
+/// and stays 1 after. It is a function of the step count only, so a resumed run continues
+/// the same schedule. Evaluation always plays the real task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Handicap {
+    /// Level at step 0, in (0, 1].
+    pub start: f32,
+    /// Share of the run's steps after which the level is 1, in (0, 1].
+    pub until: f64,
+}
+
+impl Handicap {
+    /// The level after `env_steps` of a run of `total` steps.
+    pub fn level(&self, env_steps: u64, total: u64) -> f32 {
+        let end = self.until * total as f64;
+        if end <= 0.0 || env_steps as f64 >= end {
+            return 1.0;
+        }
+        let t = env_steps as f64 / end;
+        (self.start as f64 + (1.0 - self.start as f64) * t).min(1.0) as f32
+    }
+
+    /// Checks the settings; the message names the flag.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.start.is_finite() && self.start > 0.0 && self.start <= 1.0) {
+            return Err(format!("--handicap must be in (0, 1], got {}", self.start));
+        }
+        if !(self.until.is_finite() && self.until > 0.0 && self.until <= 1.0) {
+            return Err(format!(
+                "--handicap-until must be in (0, 1], got {}",
+                self.until
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl TrainConfig {
@@ -263,6 +307,7 @@ impl TrainConfig {
             warm_start: None,
             smac_enemy_ids: false,
             smac_opponent: None,
+            handicap: None,
         }
     }
 

@@ -62,6 +62,11 @@ pub struct StepReport {
 }
 
 impl EnvBatch {
+    /// Sets every copy's curriculum handicap ([`MultiAgentEnv::set_handicap`]).
+    pub fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
+        self.envs.iter_mut().try_for_each(|e| e.set_handicap(level))
+    }
+
     /// Wraps environment copies (all built the same way). `graph = false` observes the flat
     /// mpe2 vector ("w/o Graph").
     pub fn new(envs: Vec<Box<dyn MultiAgentEnv + Send>>, graph: bool) -> Result<Self, EnvError> {

@@ -441,6 +441,9 @@ pub fn train_loop_limited(
             break;
         }
         done_here += 1;
+        if let Some(h) = &cfg.handicap {
+            learner.set_handicap(h.level(learner.env_steps(), cfg.steps))?;
+        }
         let stats = learner.update()?;
         let wall = wall0 + start.elapsed().as_secs_f64();
         let mut f = fs::OpenOptions::new()

@@ -118,6 +118,9 @@ pub trait Learner {
     fn checkpoint(&self) -> Result<Checkpoint, TrainError>;
     /// A sample of recorded observations `(rows [R][D], allow [R][R])` for int8 calibration.
     fn calibration(&self) -> &[CalibRecord];
+    /// Sets the training environments' curriculum handicap (from their next reset on; see
+    /// [`agtrl_env::MultiAgentEnv::set_handicap`]).
+    fn set_handicap(&mut self, level: f32) -> Result<(), TrainError>;
 }
 
 /// One recorded observation for int8 calibration: rows `[R][D]` and allow `[R][R]`.
@@ -776,5 +779,9 @@ impl Learner for Ppo {
 
     fn calibration(&self) -> &[CalibRecord] {
         &self.calib
+    }
+
+    fn set_handicap(&mut self, level: f32) -> Result<(), TrainError> {
+        Ok(self.envs.set_handicap(level)?)
     }
 }

@@ -310,3 +310,99 @@ fn smac_opponent_trains_into_the_config_and_eval_can_override_it() {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&bad);
 }
+
+/// The curriculum schedule: linear from `start` to 1 at `until` × steps, then 1.
+#[test]
+fn handicap_level_rises_linearly_to_the_real_task() {
+    use agtrl_train::config::Handicap;
+    let h = Handicap {
+        start: 0.8,
+        until: 0.5,
+    };
+    assert_eq!(h.level(0, 1000), 0.8);
+    assert!((h.level(250, 1000) - 0.9).abs() < 1e-6);
+    assert_eq!(h.level(500, 1000), 1.0);
+    assert_eq!(h.level(999, 1000), 1.0);
+    let mut last = 0.0;
+    for s in (0..=1000).step_by(10) {
+        let l = h.level(s, 1000);
+        assert!(l >= last && l <= 1.0, "monotone in [start, 1]: {l} at {s}");
+        last = l;
+    }
+    assert!(h.validate().is_ok());
+    for (start, until, flag) in [
+        (0.0, 0.5, "--handicap "),
+        (1.5, 0.5, "--handicap "),
+        (f32::NAN, 0.5, "--handicap "),
+        (0.8, 0.0, "--handicap-until"),
+        (0.8, 1.5, "--handicap-until"),
+    ] {
+        let e = Handicap { start, until }.validate().unwrap_err();
+        assert!(e.contains(flag), "{start}/{until}: {e}");
+    }
+}
+
+/// `agtrl train --handicap`: recorded in config.json and applied (the run trains); refused
+/// before anything is written for an environment without one, for a bad level, and
+/// `--handicap-until` alone.
+#[test]
+fn handicap_trains_into_the_config_and_bad_use_is_refused_early() {
+    let out = tmp("handicap");
+    let o = out.to_str().unwrap();
+    let train = |dir: &str, env: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--env",
+            env,
+            "--steps",
+            "140",
+            "--seed",
+            "4",
+            "--out",
+            dir,
+            "--n-envs",
+            "2",
+            "--rollout-len",
+            "35",
+            "--eval-episodes",
+            "0",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        agtrl(&args)
+    };
+    ok(&train(
+        o,
+        "smac:5m_vs_6m",
+        &["--handicap", "0.7", "--handicap-until", "0.5"],
+    ));
+    let cfg = agtrl_train::run::load_config(&out).unwrap();
+    let h = cfg.handicap.expect("recorded");
+    assert_eq!((h.start, h.until), (0.7, 0.5));
+    for (env, extra, why) in [
+        ("spread", &["--handicap", "0.7"][..], "no handicap"),
+        (
+            "smac:5m_vs_6m",
+            &["--handicap", "0"][..],
+            "--handicap must be in (0, 1]",
+        ),
+        (
+            "smac:5m_vs_6m",
+            &["--handicap-until", "0.5"][..],
+            "--handicap",
+        ),
+    ] {
+        let bad = tmp(&format!("handicap-bad-{}", why.len()));
+        let _ = std::fs::remove_dir_all(&bad);
+        let e = train(bad.to_str().unwrap(), env, extra);
+        assert!(!e.status.success(), "{env} {extra:?} was accepted");
+        let err = String::from_utf8_lossy(&e.stderr);
+        assert!(err.contains(why), "{env} {extra:?}: {err}");
+        assert!(
+            !bad.join("config.json").exists(),
+            "{env} {extra:?} wrote a run"
+        );
+        let _ = std::fs::remove_dir_all(&bad);
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -283,6 +283,36 @@ pub trait MultiAgentEnv {
 
     /// Metrics of the current episode so far (the finished one right after the last step).
     fn episode_metrics(&self) -> EpisodeMetrics;
+
+    /// A training curriculum's handicap, from the next [`reset`](Self::reset) on: `1.0` is
+    /// the real task, a level in `(0, 1)` an easier version of it (SMAC: the enemies start
+    /// with that fraction of their health and shield). Evaluation never sets it.
+    ///
+    /// Errors with [`EnvError::InvalidParam`] for a level outside `(0, 1]` or not finite,
+    /// and, for any level but `1.0`, for environments without a handicap (the default).
+    fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
+        check_handicap(level)?;
+        if level == 1.0 {
+            Ok(())
+        } else {
+            Err(EnvError::InvalidParam {
+                name: "handicap",
+                reason: format!("{} has no handicap", self.spec().name),
+            })
+        }
+    }
+}
+
+/// Checks a [`MultiAgentEnv::set_handicap`] level: finite and in `(0, 1]`.
+pub fn check_handicap(level: f32) -> Result<(), EnvError> {
+    if level.is_finite() && level > 0.0 && level <= 1.0 {
+        Ok(())
+    } else {
+        Err(EnvError::InvalidParam {
+            name: "handicap",
+            reason: format!("must be in (0, 1], got {level}"),
+        })
+    }
 }
 
 impl<T: MultiAgentEnv + ?Sized> MultiAgentEnv for Box<T> {
@@ -328,6 +358,9 @@ impl<T: MultiAgentEnv + ?Sized> MultiAgentEnv for Box<T> {
     }
     fn episode_metrics(&self) -> EpisodeMetrics {
         (**self).episode_metrics()
+    }
+    fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
+        (**self).set_handicap(level)
     }
 }
 

@@ -175,6 +175,13 @@ struct TrainArgs {
     /// SMAC: the built-in opponent to train against (default: focus-fire).
     #[arg(long, value_parser = parse_opponent)]
     smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// Curriculum: start training with this handicap level in (0, 1] (SMAC: the enemies'
+    /// start-health fraction), rising linearly to 1 (the real task).
+    #[arg(long, value_name = "START")]
+    handicap: Option<f32>,
+    /// Curriculum: share of the run's steps after which the handicap is 1 (default 0.5).
+    #[arg(long, value_name = "F", requires = "handicap")]
+    handicap_until: Option<f64>,
     /// Warm start the actor by behaviour cloning a scripted teacher before PPO (tag: chase).
     #[arg(long, value_parser = ["chase"])]
     warm_start: Option<String>,
@@ -339,6 +346,10 @@ fn main() -> ExitCode {
             }
             cfg.smac_enemy_ids = a.smac_enemy_ids;
             cfg.smac_opponent = a.smac_opponent;
+            cfg.handicap = a.handicap.map(|start| agtrl_train::config::Handicap {
+                start,
+                until: a.handicap_until.unwrap_or(0.5),
+            });
             if let Some(t) = a.warm_start {
                 let mut bc = agtrl_train::bc::BcConfig {
                     teacher: t,

@@ -938,4 +938,8 @@ impl Learner for Vd {
     fn calibration(&self) -> &[(Vec<Vec<f32>>, Vec<Vec<bool>>)] {
         &self.calib
     }
+
+    fn set_handicap(&mut self, level: f32) -> Result<(), TrainError> {
+        Ok(self.envs.set_handicap(level)?)
+    }
 }

@@ -223,6 +223,12 @@ impl MultiAgentEnv for SmacEnv {
         &self.spec
     }
 
+    /// The enemies start with `level` of their health and shield (see
+    /// [`Battle::set_enemy_health`]).
+    fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
+        self.battle.set_enemy_health(level)
+    }
+
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
         self.battle.reset(seed);

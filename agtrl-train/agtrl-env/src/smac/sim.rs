@@ -274,6 +274,8 @@ pub struct Battle {
     max_reward: f32,
     /// Last action of every agent (0 before the first step).
     last_actions: Vec<usize>,
+    /// Fraction of their health and shield the enemies start with (1 = the real map).
+    enemy_health: f32,
     /// Scratch: the unit each unit fires at (heals) this tick, `usize::MAX` = none.
     fire: Vec<usize>,
     /// Scratch: collision displacement per unit.
@@ -322,6 +324,7 @@ impl Battle {
             credit_left: vec![0.0; n_enemies],
             max_reward: 0.0,
             last_actions: vec![0; n_allies],
+            enemy_health: 1.0,
             fire: vec![usize::MAX; n],
             push: vec![(0.0, 0.0); n],
             step_damage: 0.0,
@@ -365,12 +368,33 @@ impl Battle {
         self.done = false;
         self.won = false;
         let mut max_reward = REWARD_KILL * self.n_enemies as f32 + REWARD_WIN;
-        for (j, u) in self.units[self.n_allies..].iter().enumerate() {
-            self.credit_left[j] = u.stats.hp + u.stats.shield;
+        let f = self.enemy_health;
+        for (j, u) in self.units[self.n_allies..].iter_mut().enumerate() {
+            if f < 1.0 {
+                u.hp = u.stats.hp * f;
+                u.shield = u.stats.shield * f;
+            }
+            self.credit_left[j] = u.hp + u.shield;
             max_reward += u.stats.hp + u.stats.shield;
         }
         self.max_reward = max_reward;
         self.last_actions.iter_mut().for_each(|a| *a = 0);
+    }
+
+    /// A curriculum handicap from the next [`reset`](Self::reset) on: the enemies start with
+    /// `fraction` of their health and shield (1 = the real map, the default). The reward
+    /// keeps the full map's scale (`max_reward` of full-health enemies), so a won handicapped
+    /// episode sums to less than 20. Errors with [`EnvError::InvalidParam`] (nothing changes)
+    /// unless `fraction` is finite and in `(0, 1]`.
+    pub fn set_enemy_health(&mut self, fraction: f32) -> Result<(), EnvError> {
+        crate::env::check_handicap(fraction)?;
+        self.enemy_health = fraction;
+        Ok(())
+    }
+
+    /// The enemies' start-health fraction (see [`set_enemy_health`](Self::set_enemy_health)).
+    pub fn enemy_health(&self) -> f32 {
+        self.enemy_health
     }
 
     fn jitter(&mut self, (x, y): (f32, f32)) -> (f32, f32) {
