@@ -196,6 +196,80 @@ pub fn dot_rows_i16_i8_asm<const N: usize, const K4: usize>(
     }
 }
 
+/// How [`requant_store_i16`] clamps: the two 16-bit code ranges with zero point 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clamp16 {
+    /// `[-32768, 32767]` (`SSAT #16`).
+    Full,
+    /// `[0, 32767]`, a fused ReLU (`USAT #15`).
+    Relu,
+}
+
+/// Portable [`requant_store_i16`]: for each `i`, `out[i·stride] = clamp(y)` with
+/// `p = acc[i]·m + 2^30`, `c = half + [p < 0]·(−1)`, `y = ((p + c·2^31) >> 32) >> sh` — the
+/// folded TFLite requantization for a right shift of `sh + 1` (`half = 2^sh`), see
+/// `kernels::Requant`. Slots past the end of `out` are skipped.
+#[inline(always)]
+pub fn requant_store_i16_portable(
+    acc: &[i32],
+    (m, half, sh): (i32, i32, u32),
+    clamp: Clamp16,
+    out: &mut [i16],
+    stride: usize,
+) {
+    for (i, a) in acc.iter().enumerate() {
+        let p = i64::from(*a) * i64::from(m) + (1i64 << 30);
+        let c = half.wrapping_add((p >> 63) as i32);
+        let p = p.wrapping_add(i64::from(c) << 31);
+        let y = ((p >> 32) as i32) >> (sh & 31);
+        let y = match clamp {
+            Clamp16::Full => y.clamp(-32768, 32767),
+            Clamp16::Relu => y.clamp(0, 32767),
+        };
+        if let Some(slot) = i.checked_mul(stride).and_then(|j| out.get_mut(j)) {
+            *slot = y as i16;
+        }
+    }
+}
+
+/// Requantizes `acc` (one output channel's accumulators of consecutive rows) and stores
+/// them `stride` codes apart in `out`, exactly as [`requant_store_i16_portable`]. On
+/// Armv7E-M, when every slot is inside `out` (checked here), one `asm!` loop of 13
+/// instructions per output (`LDR`, `SMLAL` and the carry fold, `ASR`, `SSAT` / `USAT`,
+/// `STRH`); else the portable loop.
+#[inline(always)]
+pub fn requant_store_i16(
+    acc: &[i32],
+    rq: (i32, i32, u32),
+    clamp: Clamp16,
+    out: &mut [i16],
+    stride: usize,
+) {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        // Bounds: the last slot written is (n - 1)·stride.
+        let n = acc.len();
+        let fits = n == 0
+            || (n - 1)
+                .checked_mul(stride)
+                .is_some_and(|last| last < out.len());
+        if fits && sh_ok(rq.2) && stride <= usize::MAX / 4 {
+            if n > 0 {
+                asm_rows::requant_store(acc, rq, clamp, out, stride);
+            }
+            return;
+        }
+    }
+    requant_store_i16_portable(acc, rq, clamp, out, stride);
+}
+
+/// `ASR` by register reads the shift's low byte: shifts up to 31 mean the same as Rust's.
+#[cfg(all(target_arch = "arm", agtrl_dsp))]
+#[inline(always)]
+fn sh_ok(sh: u32) -> bool {
+    sh <= 31
+}
+
 /// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 mod asm_rows {
@@ -330,6 +404,63 @@ mod asm_rows {
                 );
             }
         }};
+    }
+
+    /// The store loop of [`super::requant_store_i16`].
+    ///
+    /// # Safety argument
+    /// `acc` is a slice of `n >= 1` words read once each with a post-incremented `LDR`, in
+    /// bounds. The caller checked `(n − 1)·stride < out.len()`, so the `n` halfword stores at
+    /// `out + 2i·stride` (`i < n`) are inside `out`, which the `&mut` makes exclusive; `2·stride`
+    /// does not overflow (`stride <= usize::MAX / 4`). `STRH` needs only 2-byte alignment,
+    /// which `&mut [i16]` guarantees. Registers: every one written is an operand; flags are
+    /// clobbered (`ADDS`/`SUBS`, no `preserves_flags`); no stack.
+    #[inline(always)]
+    pub(super) fn requant_store(
+        acc: &[i32],
+        (m, half, sh): (i32, i32, u32),
+        clamp: super::Clamp16,
+        out: &mut [i16],
+        stride: usize,
+    ) {
+        macro_rules! store_loop {
+            ($sat:literal) => {
+                // SAFETY: see above.
+                unsafe {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {a}, [{accp}], #4",
+                        "mov {lo}, #0x40000000",
+                        "mov {hi}, #0",
+                        "smlal {lo}, {hi}, {a}, {m}",
+                        "add {a}, {half}, {hi}, asr #31",
+                        "adds {lo}, {lo}, {a}, lsl #31",
+                        "adc {hi}, {hi}, {a}, asr #1",
+                        "asr {hi}, {hi}, {sh}",
+                        $sat,
+                        "strh {hi}, [{outp}]",
+                        "add {outp}, {outp}, {step}",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        accp = inout(reg) acc.as_ptr() => _,
+                        outp = inout(reg) out.as_mut_ptr() => _,
+                        n = inout(reg) acc.len() => _,
+                        step = in(reg) 2 * stride,
+                        m = in(reg) m,
+                        half = in(reg) half,
+                        sh = in(reg) sh,
+                        a = out(reg) _,
+                        lo = out(reg) _,
+                        hi = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            };
+        }
+        match clamp {
+            super::Clamp16::Full => store_loop!("ssat {hi}, #16, {hi}"),
+            super::Clamp16::Relu => store_loop!("usat {hi}, #15, {hi}"),
+        }
     }
 
     /// The `asm!` tiles into `out`: `true` for `N` = 4 / 8 and `K4` = 8 / 16, else `false`

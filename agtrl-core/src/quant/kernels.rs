@@ -19,7 +19,7 @@
 use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
-use super::dsp::dot_rows_i16_i8;
+use super::dsp::{Clamp16, dot_rows_i16_i8, requant_store_i16};
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
@@ -477,6 +477,17 @@ fn block_accs<const K4: usize>(
     }
 }
 
+/// The `asm!` store's clamp for `out`'s point: 16 bits, zero point 0, full range or ReLU.
+#[cfg(all(target_arch = "arm", agtrl_dsp))]
+#[inline(always)]
+fn clamp16((zp, lo, hi): (i32, i32, i32)) -> Option<Clamp16> {
+    match (zp, lo, hi) {
+        (0, -32768, 32767) => Some(Clamp16::Full),
+        (0, 0, 32767) => Some(Clamp16::Relu),
+        _ => None,
+    }
+}
+
 /// Requantizes and stores the accumulators of rows `r0..r0 + acc.len()` of one output column:
 /// the channel's requantization kind and the clamp are chosen once, outside the row loop.
 #[inline(always)]
@@ -486,6 +497,18 @@ fn store_column(acc: &[i32], q: Requant, out: &mut OutCodes<'_>, r0: usize, col:
     let Some(buf) = out.buf.get_mut(r0 * stride + col..) else {
         return;
     };
+    // Armv7E-M: the common case — a right shift into a 16-bit point with zero point 0 — as
+    // one `asm!` loop (the portable path below is what every other target runs).
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        if let (Some(clamp), true, true) =
+            (clamp16((zp, lo, hi)), q.multiplier != i32::MIN, q.right > 0)
+        {
+            let rq = (q.multiplier, q.half, q.right - 1);
+            requant_store_i16(acc, rq, clamp, buf, stride);
+            return;
+        }
+    }
     let slots = buf.iter_mut().step_by(stride);
     #[inline(always)]
     fn run<'s>(
@@ -615,6 +638,11 @@ impl LinearQ<'_> {
         }
         // Every slot a block uses is written before it is read; zeroed once per call.
         let mut acc = [0i32; BLOCK];
+        #[cfg(all(target_arch = "arm", agtrl_dsp))]
+        if let Some(clamp) = clamp16((out.zero_point, out.lo, out.hi)) {
+            self.requant_fixed_dsp(xrows, wrows, channels, out, clamp, &mut acc);
+            return;
+        }
         for c in channels {
             let Some(w) = wrows.get(c) else {
                 return;
@@ -626,6 +654,52 @@ impl LinearQ<'_> {
                 block_accs(blk, w, b, &mut acc);
                 store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
                 r += blk.len();
+            }
+        }
+    }
+
+    /// Armv7E-M, [`LinearQ::requant_fixed`] into a 16-bit point with zero point 0 (every
+    /// point the exporter writes by default): per channel only the bias, the multiplier and
+    /// the shift are read, then each block runs the `asm!` tiles and the `asm!` store loop
+    /// ([`requant_store_i16`]). A channel whose requantization is not a plain right shift
+    /// (`shift` outside `-31..=-1` or multiplier `i32::MIN`) takes the general block path.
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    fn requant_fixed_dsp<const K4: usize>(
+        &self,
+        xrows: &[[[i16; 4]; K4]],
+        wrows: &[[[u8; 4]; K4]],
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+        clamp: Clamp16,
+        acc: &mut [i32; BLOCK],
+    ) {
+        let c0 = channels.start;
+        let stride = out.stride.max(1);
+        for c in channels {
+            let Some(w) = wrows.get(c) else {
+                return;
+            };
+            let b = self.bias.get(c);
+            let (m, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
+            let col = c - c0;
+            if m == i32::MIN || !(-31..=-1).contains(&shift) {
+                let q = Requant::new(m, shift);
+                let mut r = 0;
+                for blk in xrows.chunks(BLOCK) {
+                    block_accs(blk, w, b, acc);
+                    store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, col);
+                    r += blk.len();
+                }
+                continue;
+            }
+            let right = shift.unsigned_abs();
+            let rq = (m, 1i32 << (right - 1), right - 1);
+            let mut start = col;
+            for blk in xrows.chunks(BLOCK) {
+                block_accs(blk, w, b, acc);
+                let buf = out.buf.get_mut(start..).unwrap_or(&mut []);
+                requant_store_i16(acc.get(..blk.len()).unwrap_or(&[]), rq, clamp, buf, stride);
+                start += blk.len() * stride;
             }
         }
     }
@@ -919,6 +993,35 @@ mod tests {
                     multiply_by_quantized_multiplier(acc, m, shift),
                     "acc {acc} m {m} shift {shift}"
                 );
+            }
+        }
+    }
+
+    /// `dsp::requant_store_i16_portable` (the definition the firmware's `asm!` store loop is
+    /// checked against) equals `Requant::apply` + the clamp for every right shift.
+    #[test]
+    fn requant_store_portable_equals_requant() {
+        use crate::quant::dsp::{Clamp16, requant_store_i16_portable};
+        let mut s = crate::rng::Rng::new(9);
+        for shift in -31..=-1 {
+            for t in 0..300 {
+                let m = (1 << 30) | (next(&mut s) as i32 & 0x3FFF_FFFF);
+                let acc: std::vec::Vec<i32> = (0..5)
+                    .map(|i| match (t + i) % 7 {
+                        0 => i32::MIN,
+                        1 => i32::MAX,
+                        _ => next(&mut s) as i32,
+                    })
+                    .collect();
+                let q = Requant::new(m, shift);
+                let r = shift.unsigned_abs();
+                for (clamp, lo) in [(Clamp16::Full, -32768), (Clamp16::Relu, 0)] {
+                    let mut got = [0i16; 15];
+                    requant_store_i16_portable(&acc, (m, 1 << (r - 1), r - 1), clamp, &mut got, 3);
+                    for (i, a) in acc.iter().enumerate() {
+                        assert_eq!(got[3 * i], q.apply(*a).clamp(lo, 32767) as i16);
+                    }
+                }
             }
         }
     }

@@ -43,8 +43,8 @@ pub use fixed::{
 };
 pub use kernels::{I8s, LeI32s, LinearQ, OutCodes};
 pub use model::{
-    ActPoint, I16s, Int8Scratch, LayerPoint, LeI64s, LinearSite, QModel, QTensor, QuantLoadError,
-    ScaleProblem, ScratchShortfall,
+    ActPoint, I16s, Int8Scratch, LayerPoint, LeI64s, LinearSite, Phase, QModel, QTensor,
+    QuantLoadError, ScaleProblem, ScratchShortfall,
 };
 
 /// Why quantization parameters could not be formed.

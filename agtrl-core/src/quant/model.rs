@@ -921,6 +921,12 @@ impl<'a> QModel<'a> {
         act_at(self.acts, p)
     }
 
+    /// Layer `l`'s validated tensors (`None` past the config's layer count), e.g. to run one
+    /// of its linear layers alone through [`LinearQ::requant_i16`].
+    pub fn layer(&self, l: usize) -> Option<&QLayer<'a>> {
+        self.layers.get(l).filter(|_| l < self.config.layers)
+    }
+
     /// The forward pass: `rows` observation rows (`obs` is `rows × feat_dim`, row 0 = self),
     /// `allow[j]` bit `k` ⇔ row `j` may attend to row `k`, into `q_out[..n_actions]` (f32 Q
     /// values). `residual` are two f32 `[R][H]` buffers (the f32 scratch's, unused by int8
@@ -939,6 +945,25 @@ impl<'a> QModel<'a> {
         s: &mut Int8Scratch<R, H, F>,
         residual: (&mut [[f32; H]; R], &mut [[f32; H]; R]),
         q_out: &mut [f32],
+    ) -> Result<(), ScratchShortfall> {
+        self.forward_probed(obs, allow, s, residual, q_out, &mut |_| {})
+    }
+
+    /// [`QModel::forward`] with `probe(phase)` called each time the pass enters a
+    /// [`Phase`] (a profiler's hook: the firmware brackets each phase with instruction-count
+    /// markers). The same arithmetic in the same order, so the same bits; with a no-op probe
+    /// (what `forward` passes) the calls compile away.
+    ///
+    /// # Errors
+    /// As [`QModel::forward`].
+    pub fn forward_probed<const R: usize, const H: usize, const F: usize>(
+        &self,
+        obs: &[f32],
+        allow: &[u64],
+        s: &mut Int8Scratch<R, H, F>,
+        residual: (&mut [[f32; H]; R], &mut [[f32; H]; R]),
+        q_out: &mut [f32],
+        probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
         let cfg = &self.config;
         let (d, h) = (cfg.feat_dim, cfg.hidden);
@@ -978,6 +1003,7 @@ impl<'a> QModel<'a> {
         //    holds), then per channel, with its weights, bias, requantization and residual scale
         //    read once: embed + ReLU of every staged row. One int64 accumulator feeds both the
         //    activation code (integer requantization, fused ReLU) and the f32 residual.
+        probe(Phase::Embed);
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
         let emb = &self.embed;
@@ -1029,6 +1055,7 @@ impl<'a> QModel<'a> {
                             set(ctx, i * h + c, a_ctx.quantize(own + mean) as i16);
                         }
                     }
+                    probe(Phase::Dense);
                     linear_rows(
                         &layer.mix_in.linear,
                         ctx,
@@ -1047,6 +1074,7 @@ impl<'a> QModel<'a> {
                     );
                     // in_proj: one linear, three output points; queries only for the rows this
                     // layer updates, keys and values for every row.
+                    probe(Phase::Dense);
                     in_proj(
                         &layer.mix_in.linear,
                         x,
@@ -1055,6 +1083,7 @@ impl<'a> QModel<'a> {
                         [q, k, v],
                         [a_q, a_k, a_v],
                     );
+                    probe(Phase::Attention);
                     let alpha = a_q.scale * a_k.scale / libm::sqrtf(dh as f32);
                     let uniform = matches!(cfg.attention, AttentionKind::Uniform);
                     // 16-bit query and key points (zero point 0): the scores run on SMLALD.
@@ -1089,6 +1118,7 @@ impl<'a> QModel<'a> {
                                 },
                                 &mut z,
                                 &mut probs,
+                                probe,
                             );
                             // p·v, PV_LANES outputs of the head per pass over the keys (the
                             // same sums in the same key order as one output at a time).
@@ -1114,11 +1144,13 @@ impl<'a> QModel<'a> {
                         }
                     }
                     let lin = &layer.out_proj.linear;
+                    probe(Phase::Dense);
                     linear_rows(lin, ctx, out_rows, 0..h, (q, h), a_mix, false);
                 }
             }
             // 3. norm1(x + mix) → `k`.
             let a_n1 = pt(LayerPoint::Norm1);
+            probe(Phase::Norm);
             layer_norm_rows(
                 res_a,
                 (q, a_mix),
@@ -1132,6 +1164,7 @@ impl<'a> QModel<'a> {
             // (so the kernel's 4-row tiles reuse every weight word).
             let (a_fh, a_fo) = (pt(LayerPoint::FfnHidden), pt(LayerPoint::FfnOut));
             let f = cfg.ffn;
+            probe(Phase::Dense);
             for r in (0..out_rows).step_by(FFN_ROWS) {
                 let n = (out_rows - r).min(FFN_ROWS);
                 let n1 = k.get(r * h..(r + n) * h).unwrap_or(&[]);
@@ -1141,6 +1174,7 @@ impl<'a> QModel<'a> {
                 linear_rows(&layer.linear2.linear, hid, n, 0..h, (out, h), a_fo, false);
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.
+            probe(Phase::Norm);
             layer_norm_rows(
                 res_b,
                 (v, a_fo),
@@ -1152,6 +1186,7 @@ impl<'a> QModel<'a> {
             );
         }
         // 6. Head on row 0: int32 accumulators, dequantized per action in f32.
+        probe(Phase::Dense);
         let a_last = self.activation(ActPoint::layer_input(cfg.layers));
         let row0 = x.get(..h).unwrap_or(&[]);
         let n = cfg.n_actions;
@@ -1162,6 +1197,7 @@ impl<'a> QModel<'a> {
                     *out = acc as f32 * (a_last.scale * self.head.w_scale.at(c));
                 }
             });
+        probe(Phase::Rest);
         Ok(())
     }
 }
@@ -1261,6 +1297,7 @@ fn attention_probs(
     score: impl Fn(usize) -> f32,
     z: &mut [f32; MAX_ROWS],
     probs: &mut [i32; MAX_ROWS],
+    probe: &mut impl FnMut(Phase),
 ) {
     // Only the first `rows` entries are read (here and by the caller's `p·v`).
     for p in probs.iter_mut().take(rows) {
@@ -1296,6 +1333,7 @@ fn attention_probs(
         }
         m >>= 1;
     }
+    probe(Phase::Softmax);
     let mut sum = 0f32;
     let mut m = mask;
     for zj in z.iter_mut().take(rows) {
@@ -1313,6 +1351,7 @@ fn attention_probs(
         }
         m >>= 1;
     }
+    probe(Phase::Attention);
 }
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
@@ -1458,6 +1497,27 @@ pub enum ScratchShortfall {
         /// Width needed.
         needed: usize,
     },
+}
+
+/// The parts of [`QModel::forward_probed`]'s pass, as its probe reports them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Phase {
+    /// Input quantization and the embedding (int16 weights, int64 accumulators) with the f32
+    /// residual.
+    Embed,
+    /// The int8-weight linear layers (in_proj / message, out_proj, linear1, linear2, head):
+    /// the dense kernel, requantization and store.
+    Dense,
+    /// Attention scores `q·k` and the weighted values `p·v` (with their requantization).
+    Attention,
+    /// Softmax: `expf`, the sum and the Q15 probabilities (entered once per query row and
+    /// head, from the attention).
+    Softmax,
+    /// LayerNorm (f32) and its requantization.
+    Norm,
+    /// After the head: the pass returns.
+    Rest,
 }
 
 /// Rows of the FFN buffer: the FFN runs this many rows per kernel call, the kernel's row tile.

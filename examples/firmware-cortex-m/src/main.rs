@@ -292,7 +292,60 @@ fn dsp_selftest() -> bool {
         runs,
         tile_bad
     );
-    bad == 0 && tile_bad == 0 && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
+    let store_bad = requant_store_selftest(&mut rng);
+    hprintln!(
+        "AGTRL dsp-selftest kernel=requant_store_i16 trials={} mismatches={}",
+        STORE_TRIALS,
+        store_bad
+    );
+    bad == 0 && tile_bad == 0 && store_bad == 0 && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
+}
+
+/// Random store calls in [`requant_store_selftest`].
+const STORE_TRIALS: u32 = 2000;
+
+/// `requant_store_i16` (an `asm!` loop on this target) against its portable definition on
+/// random accumulators (a quarter of them extremes), multipliers, shifts 1..=31, both clamps,
+/// row counts 1..=16 and strides 1..=80, into a buffer with guard slots that must stay
+/// untouched; also a call whose last slot would fall outside the buffer (the portable
+/// fallback, which skips it). Returns the number of mismatches.
+fn requant_store_selftest(rng: &mut agtrl_core::rng::Rng) -> u32 {
+    use agtrl_core::quant::dsp::{Clamp16, requant_store_i16, requant_store_i16_portable};
+    let mut bad = 0u32;
+    let mut acc = [0i32; 16];
+    let mut got = [0i16; 16 * 80 + 8];
+    let mut want = [0i16; 16 * 80 + 8];
+    for trial in 0..STORE_TRIALS {
+        let n = 1 + (rng.next_u32() % 16) as usize;
+        let stride = 1 + (rng.next_u32() % 80) as usize;
+        for a in acc.iter_mut().take(n) {
+            *a = match rng.next_u32() % 8 {
+                0 => i32::MIN,
+                1 => i32::MAX,
+                _ => rng.next_u32() as i32,
+            };
+        }
+        let m = (1 << 30) | (rng.next_u32() as i32 & 0x3FFF_FFFF);
+        let right = 1 + rng.next_u32() % 31;
+        let rq = (m, 1i32 << (right - 1), right - 1);
+        let clamp = if trial % 2 == 0 {
+            Clamp16::Full
+        } else {
+            Clamp16::Relu
+        };
+        got.fill(0x5a5a);
+        want.fill(0x5a5a);
+        // Every slot in bounds, and (every 8th trial) the last one just outside.
+        let len = if trial % 8 == 0 {
+            (n - 1) * stride
+        } else {
+            (n - 1) * stride + 1
+        };
+        requant_store_i16(&acc[..n], rq, clamp, &mut got[..len], stride);
+        requant_store_i16_portable(&acc[..n], rq, clamp, &mut want[..len], stride);
+        bad += u32::from(got != want);
+    }
+    bad
 }
 
 /// Random tiles per shape in [`dot_rows_selftest`].
@@ -361,6 +414,147 @@ fn dot_rows_selftest<const N: usize, const K4: usize>(
     (runs, bad)
 }
 
+/// Seed of the kernel-only measurement's activations (the host draws the same).
+const KERNEL_SEED: u64 = 4242;
+/// Rows of the kernel-only measurement and of the phase profile.
+const PROFILE_ROWS: usize = 16;
+
+/// Activation buffers for the kernel-only measurement, 4-byte aligned like the step's scratch.
+#[repr(C, align(8))]
+struct KernelBufs {
+    x: [i16; PROFILE_ROWS * FFN],
+    y: [i16; PROFILE_ROWS * FFN],
+}
+
+/// FNV-1a over the codes (a compact fingerprint the host recomputes).
+fn fnv(codes: &[i16]) -> u32 {
+    codes.iter().fold(0x811c_9dc5u32, |h, c| {
+        c.to_le_bytes()
+            .iter()
+            .fold(h, |h, b| (h ^ u32::from(*b)).wrapping_mul(0x0100_0193))
+    })
+}
+
+/// The int8 linear kernel alone (`LinearQ::requant_i16`: MACs, requantization, store) on
+/// layer 0's linear1 (16 × 32 → 64, fused ReLU) and linear2 (16 × 64 → 32), one marker-
+/// bracketed call each on seeded random activations; then one int8 forward pass of the first
+/// R = 16 record through `QModel::forward_probed` with every phase between its own markers.
+/// Runs before the policy steps (its ~10 KiB of buffers live on the stack of this
+/// never-inlined call, which the steps' painted-stack measurement does not see).
+#[inline(never)]
+fn profile_int8(model: &Model<'_>, rec: &Recorded<'_>, region: &mut u32) -> bool {
+    use agtrl_core::quant::{ActPoint, Int8Scratch, LayerPoint, OutCodes, Phase};
+    let Some(q) = model.int8() else {
+        return true;
+    };
+    let Some(layer) = q.layer(0) else {
+        hprintln!("AGTRL error profile: no layer 0");
+        return false;
+    };
+    let mut rng = agtrl_core::rng::Rng::new(KERNEL_SEED);
+    let mut b = KernelBufs {
+        x: [0; PROFILE_ROWS * FFN],
+        y: [0; PROFILE_ROWS * FFN],
+    };
+    for v in b.x.iter_mut() {
+        *v = rng.next_u32() as i16;
+    }
+    let cases = [
+        (
+            "linear1",
+            &layer.linear1.linear,
+            LayerPoint::FfnHidden,
+            true,
+        ),
+        ("linear2", &layer.linear2.linear, LayerPoint::FfnOut, false),
+    ];
+    for (name, lin, point, relu) in cases {
+        let a = q.activation(ActPoint::Layer(0, point));
+        let (k, n) = (lin.in_features, lin.out_features);
+        let x = b.x.get(..PROFILE_ROWS * k).unwrap_or(&[]);
+        let mut out = OutCodes {
+            buf: &mut b.y,
+            stride: n,
+            zero_point: a.zero_point,
+            lo: if relu { a.zero_point } else { a.qmin() },
+            hi: a.qmax(),
+        };
+        agtrl_region_begin();
+        lin.requant_i16(x, PROFILE_ROWS, 0..n, &mut out);
+        agtrl_region_end();
+        hprintln!(
+            "AGTRL kernel name={} rows={} in={} out={} region={} macs={} sum={:08x}",
+            name,
+            PROFILE_ROWS,
+            k,
+            n,
+            *region,
+            PROFILE_ROWS * k * n,
+            fnv(b.y.get(..PROFILE_ROWS * n).unwrap_or(&[]))
+        );
+        *region += 1;
+    }
+
+    // One forward pass, phase by phase: each probe call closes the running phase's region
+    // and opens the next one's; the letters name the regions in order.
+    let mut obs = [0f32; MAX_ROWS * MAX_F];
+    let mut allow = [0u64; MAX_ROWS];
+    if rec.rows != PROFILE_ROWS || rec.load(0, &mut obs, &mut allow).is_none() {
+        hprintln!("AGTRL error profile: no R = 16 record");
+        return false;
+    }
+    let mut scratch = Int8Scratch::<PROFILE_ROWS, H, FFN>::new();
+    let mut res = ([[0f32; H]; PROFILE_ROWS], [[0f32; H]; PROFILE_ROWS]);
+    let mut qv = [0f32; A];
+    let n_act = model.config().n_actions.min(A);
+    let mut seq = [0u8; 512];
+    let mut len = 0usize;
+    let mut cur = b'R';
+    let first = *region;
+    agtrl_region_begin();
+    let ok = q
+        .forward_probed(
+            &obs[..rec.rows * rec.feat_dim],
+            &allow[..rec.rows],
+            &mut scratch,
+            (&mut res.0, &mut res.1),
+            &mut qv[..n_act],
+            &mut |p| {
+                agtrl_region_end();
+                if let Some(slot) = seq.get_mut(len) {
+                    *slot = cur;
+                }
+                len += 1;
+                cur = match p {
+                    Phase::Embed => b'E',
+                    Phase::Dense => b'D',
+                    Phase::Attention => b'A',
+                    Phase::Softmax => b'S',
+                    Phase::Norm => b'N',
+                    _ => b'R',
+                };
+                agtrl_region_begin();
+            },
+        )
+        .is_ok();
+    agtrl_region_end();
+    if let Some(slot) = seq.get_mut(len) {
+        *slot = cur;
+    }
+    len += 1;
+    *region += len as u32;
+    let letters = core::str::from_utf8(seq.get(..len).unwrap_or(&[])).unwrap_or("?");
+    hprintln!(
+        "AGTRL phases rows={} k=0 first={} regions={} q={} seq={}",
+        PROFILE_ROWS,
+        first,
+        len,
+        Bits(&qv[..n_act]),
+        letters
+    );
+    ok && len <= seq.len()
+}
+
 #[entry]
 fn main() -> ! {
     let mut region = 0u32;
@@ -391,6 +585,15 @@ fn main() -> ! {
     if models.is_empty() {
         hprintln!("AGTRL error no model embedded (feature f32 off and no int8 model)");
         ok = false;
+    }
+    // The kernel-only measurement and the phase profile first (see `profile_int8`).
+    #[cfg(agtrl_int8)]
+    match Model::from_bytes(MODEL_INT8) {
+        Ok(model) => ok &= profile_int8(&model, &r16, &mut region),
+        Err(e) => {
+            hprintln!("AGTRL error prec=int8 load: {}", e);
+            ok = false;
+        }
     }
     for &(prec, bytes) in models {
         match Model::from_bytes(bytes) {
