@@ -6,6 +6,11 @@
 //! `agtrl compare-scripted --run DIR --episodes 1000` prints one row per policy; with
 //! `--episodes 1000 --seed 0` the scripted rows are exactly the README's
 //! `scripted_scores` numbers (chase-nearest 0.778 on tag).
+//!
+//! SMAC runs ([`compare_smac`]) play agtrl-env's win-rate protocol instead: battle k reset
+//! with `seed0 + k` (`--seed 1000 --episodes 200` is its table), the trained policy next
+//! to scripted focus fire, retreat, random and stop, against the run's opponent or
+//! `--smac-opponent`.
 
 use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
 use agtrl_env::policy::{Scores, ScriptedKind, ScriptedPolicy, evaluate};
@@ -277,12 +282,136 @@ impl std::fmt::Display for Comparison {
     }
 }
 
-/// `agtrl compare-scripted`: loads a run's final model, runs [`compare`], prints the table
-/// and writes it as JSON (default `RUN/compare-scripted-ep<E>-s<S>.json`).
+/// One row of a SMAC comparison.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SmacRow {
+    /// `trained` or the reference policy's name.
+    pub policy: String,
+    /// Battles won.
+    pub wins: usize,
+    /// Share of battles won.
+    pub win_rate: f64,
+    /// Mean (scaled, SMAC) episode return, shared by the team.
+    pub mean_return: f64,
+}
+
+/// A SMAC run's trained policy next to the scripted references on the *same* battles:
+/// battle k reset with seed `seed0 + k` (agtrl-env's `smac::evaluate` protocol and its
+/// win-rate table with `seed0` = 1000), all against one built-in opponent.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SmacComparison {
+    /// Environment (`smac:<scenario>`).
+    pub env: String,
+    /// The built-in opponent every row played.
+    pub opponent: agtrl_env::smac::OpponentAi,
+    /// Battles per row.
+    pub episodes: usize,
+    /// First reset seed.
+    pub seed0: u64,
+    /// Rows: trained, scripted focus fire, retreat, random (seed 7), stop.
+    pub rows: Vec<SmacRow>,
+}
+
+/// Runs the SMAC comparison against `opponent` (default: the run's own).
+pub fn compare_smac(
+    policy: &Policy,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed0: u64,
+    opponent: Option<agtrl_env::smac::OpponentAi>,
+    device: &Device,
+) -> Result<SmacComparison, EnvError> {
+    use agtrl_env::smac::{
+        RandomPolicy, RetreatPolicy, Scenario, ScriptedPolicy as SmacScripted, SmacConfig,
+        SmacPolicy, StopPolicy, evaluate as smac_evaluate,
+    };
+    let opponent = opponent.or(cfg.smac_opponent).unwrap_or_default();
+    let scenario = cfg
+        .env
+        .strip_prefix("smac:")
+        .ok_or(EnvError::InvalidParam {
+            name: "env",
+            reason: format!("a SMAC comparison needs smac:<scenario>, not {}", cfg.env),
+        })?;
+    let sc = Scenario::by_name(scenario)?;
+    let ov = EvalOverrides {
+        smac_opponent: Some(opponent),
+        ..EvalOverrides::default()
+    };
+    let mut envs = crate::inference::build_envs(cfg, &ov, episodes.min(25))?;
+    let t = crate::inference::evaluate_seeded(
+        policy,
+        &mut envs,
+        episodes,
+        crate::inference::EpisodeSeeds::Consecutive(seed0),
+        device,
+        &cfg.env,
+    )?;
+    let mut rows = vec![SmacRow {
+        policy: "trained".into(),
+        wins: (t.success * episodes as f64).round() as usize,
+        win_rate: t.success,
+        mean_return: t.mean_return,
+    }];
+    let config = SmacConfig {
+        opponent,
+        ..SmacConfig::default()
+    };
+    let refs: [(&str, Box<dyn SmacPolicy>); 4] = [
+        ("scripted focus fire", Box::new(SmacScripted)),
+        ("retreat", Box::new(RetreatPolicy::default())),
+        ("random", Box::new(RandomPolicy::new(7))),
+        ("stop", Box::new(StopPolicy)),
+    ];
+    for (name, mut p) in refs {
+        let s = smac_evaluate(sc, config, p.as_mut(), episodes, seed0)?;
+        rows.push(SmacRow {
+            policy: name.into(),
+            wins: s.wins,
+            win_rate: s.win_rate(),
+            mean_return: s.mean_return,
+        });
+    }
+    Ok(SmacComparison {
+        env: cfg.env.clone(),
+        opponent,
+        episodes,
+        seed0,
+        rows,
+    })
+}
+
+impl std::fmt::Display for SmacComparison {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} battles per row, reset seeds {}..{}, opponent {}, greedy trained policy",
+            self.episodes,
+            self.seed0,
+            self.seed0 + self.episodes as u64 - 1,
+            self.opponent.name()
+        )?;
+        writeln!(f, "| {} | policy | win rate | wins | return |", self.env)?;
+        writeln!(f, "|---|---|---|---|---|")?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "| {} | {} | {:.3} | {}/{} | {:.2} |",
+                self.env, r.policy, r.win_rate, r.wins, self.episodes, r.mean_return
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// `agtrl compare-scripted`: loads a run's final model, runs [`compare`] (SMAC:
+/// [`compare_smac`], against `opponent` or the run's own), prints the table and writes it
+/// as JSON (default `RUN/compare-scripted-ep<E>-s<S>[-vs-<opponent>].json`).
 pub fn run(
     run_dir: &std::path::Path,
     episodes: usize,
     seed0: u64,
+    opponent: Option<agtrl_env::smac::OpponentAi>,
     json: Option<&std::path::Path>,
 ) -> anyhow::Result<()> {
     use anyhow::Context;
@@ -290,6 +419,12 @@ pub fn run(
         anyhow::bail!("--episodes must be > 0");
     }
     let cfg = crate::run::load_config(run_dir)?;
+    if cfg.env.starts_with("smac:") {
+        return run_smac(run_dir, &cfg, episodes, seed0, opponent, json);
+    }
+    if opponent.is_some() {
+        anyhow::bail!("--smac-opponent needs a SMAC run, not {}", cfg.env);
+    }
     let env = mpe_env(&cfg).context("cannot build the evaluation environment")?;
     let rows = if cfg.has(Ablation::NoGraph) {
         1
@@ -306,6 +441,43 @@ pub fn run(
     let path = json
         .map(std::path::Path::to_path_buf)
         .unwrap_or_else(|| run_dir.join(format!("compare-scripted-ep{episodes}-s{seed0}.json")));
+    crate::store::write_atomic(&path, serde_json::to_string_pretty(&c)?.as_bytes())?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn run_smac(
+    run_dir: &std::path::Path,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed0: u64,
+    opponent: Option<agtrl_env::smac::OpponentAi>,
+    json: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let envs = crate::inference::build_envs(cfg, &EvalOverrides::default(), 1)
+        .context("cannot build the evaluation environment")?;
+    let model_path = run_dir.join(crate::run::files::MODEL);
+    let (pcfg, tensors) = crate::store::load_policy(&model_path, envs.dims.rows)?;
+    if pcfg.feat_dim != envs.dims.feat {
+        anyhow::bail!(
+            "{}: the policy reads {} features per row, but the environment gives {}",
+            model_path.display(),
+            pcfg.feat_dim,
+            envs.dims.feat
+        );
+    }
+    let device = crate::backend::device();
+    let policy = Policy::from_tensors(&pcfg, &tensors, &device)
+        .with_context(|| format!("{}", model_path.display()))?;
+    let c = compare_smac(&policy, cfg, episodes, seed0, opponent, &device)?;
+    print!("{c}");
+    let suffix = opponent.map_or(String::new(), |o| format!("-vs-{}", o.name()));
+    let path = json.map(std::path::Path::to_path_buf).unwrap_or_else(|| {
+        run_dir.join(format!(
+            "compare-scripted-ep{episodes}-s{seed0}{suffix}.json"
+        ))
+    });
     crate::store::write_atomic(&path, serde_json::to_string_pretty(&c)?.as_bytes())?;
     println!("wrote {}", path.display());
     Ok(())

@@ -406,3 +406,94 @@ fn handicap_trains_into_the_config_and_bad_use_is_refused_early() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `agtrl compare-scripted` on a SMAC run: the trained row is `agtrl eval --episode-seeds`
+/// on the same battles, the scripted rows are agtrl-env's `smac::evaluate` (the win-rate
+/// table's protocol), all against the run's opponent or `--smac-opponent`.
+#[test]
+fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
+    use agtrl_env::smac::{OpponentAi, Scenario, ScriptedPolicy, SmacConfig, evaluate};
+    let out = tmp("compare");
+    let o = out.to_str().unwrap();
+    ok(&agtrl(&[
+        "train",
+        "--env",
+        "smac:5m_vs_6m",
+        "--steps",
+        "140",
+        "--seed",
+        "5",
+        "--out",
+        o,
+        "--n-envs",
+        "2",
+        "--rollout-len",
+        "70",
+        "--eval-episodes",
+        "0",
+        "--quiet",
+    ]));
+    let read = |p: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    for (opp, extra) in [
+        (OpponentAi::FocusFire, &[][..]),
+        (OpponentAi::Nearest, &["--smac-opponent", "nearest"][..]),
+    ] {
+        let json = out.join(format!("cmp-{}.json", opp.name()));
+        let mut args = vec![
+            "compare-scripted",
+            "--run",
+            o,
+            "--episodes",
+            "6",
+            "--seed",
+            "1000",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&agtrl(&args));
+        let c = read(&json);
+        assert_eq!(c["opponent"], opp.name());
+        let rows = c["rows"].as_array().unwrap();
+        let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
+        assert_eq!(
+            names,
+            [
+                "trained",
+                "scripted focus fire",
+                "retreat",
+                "random",
+                "stop"
+            ]
+        );
+        let cfg = SmacConfig {
+            opponent: opp,
+            ..SmacConfig::default()
+        };
+        let s = evaluate(sc, cfg, &mut ScriptedPolicy, 6, 1000).unwrap();
+        assert_eq!(rows[1]["wins"], s.wins);
+        assert!((rows[1]["mean_return"].as_f64().unwrap() - s.mean_return).abs() < 1e-9);
+        // The trained row is `agtrl eval` on the same battles against the same opponent.
+        let ev = out.join(format!("ev-{}.json", opp.name()));
+        let mut args = vec![
+            "eval",
+            "--run",
+            o,
+            "--episodes",
+            "6",
+            "--episode-seeds",
+            "1000",
+            "--json",
+            ev.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&agtrl(&args));
+        let e = read(&ev);
+        assert_eq!(rows[0]["mean_return"], e["mean_return"]);
+        assert_eq!(rows[0]["win_rate"], e["success"]);
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

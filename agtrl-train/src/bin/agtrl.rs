@@ -44,9 +44,12 @@ enum Cmd {
         /// Episodes per policy.
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
-        /// First reset seed.
+        /// First reset seed (SMAC's win-rate table uses 1000).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// SMAC: play every row against this built-in opponent (default: the run's).
+        #[arg(long, value_parser = parse_opponent)]
+        smac_opponent: Option<agtrl_env::smac::OpponentAi>,
         /// JSON output (default: RUN/compare-scripted-ep<E>-s<S>.json).
         #[arg(long)]
         json: Option<PathBuf>,
@@ -404,8 +407,9 @@ fn main() -> ExitCode {
             run,
             episodes,
             seed,
+            smac_opponent,
             json,
-        } => agtrl_train::compare::run(&run, episodes, seed, json.as_deref()),
+        } => agtrl_train::compare::run(&run, episodes, seed, smac_opponent, json.as_deref()),
         Cmd::Summary { runs, json } => agtrl_train::summary::print(&runs, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
