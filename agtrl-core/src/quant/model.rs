@@ -1160,17 +1160,23 @@ impl<'a> QModel<'a> {
                 h,
                 row_f32,
             );
-            // 4. FFN: relu(linear1) → the FFN buffer, linear2 → `v`, FFN_ROWS rows at a time
-            // (so the kernel's 4-row tiles reuse every weight word).
+            // 4. FFN: relu(linear1) → a hidden buffer, linear2 → `v`, several rows per kernel
+            // call (so the kernel's row tiles reuse every weight word and each channel's set-up
+            // is paid once per call). The hidden rows go to the context buffer, which is dead
+            // until the next layer's attention, when it holds more rows than the FFN buffer
+            // (R·H / F: 8 rows for R = 16, H = 32, F = 64); else to the FFN buffer, FFN_ROWS
+            // at a time. Each row is computed alone, so the chunking does not change a bit.
             let (a_fh, a_fo) = (pt(LayerPoint::FfnHidden), pt(LayerPoint::FfnOut));
             let f = cfg.ffn;
+            let per = ctx.len().checked_div(f).unwrap_or(0).max(FFN_ROWS);
             probe(Phase::Dense);
-            for r in (0..out_rows).step_by(FFN_ROWS) {
-                let n = (out_rows - r).min(FFN_ROWS);
+            for r in (0..out_rows).step_by(per) {
+                let n = (out_rows - r).min(per);
+                let hidden: &mut [i16] = if n > FFN_ROWS { &mut *ctx } else { &mut *ffn };
                 let n1 = k.get(r * h..(r + n) * h).unwrap_or(&[]);
-                linear_rows(&layer.linear1.linear, n1, n, 0..f, (ffn, f), a_fh, true);
+                linear_rows(&layer.linear1.linear, n1, n, 0..f, (hidden, f), a_fh, true);
                 let out = v.get_mut(r * h..(r + n) * h).unwrap_or(&mut []);
-                let hid = ffn.get(..n * f).unwrap_or(&[]);
+                let hid = hidden.get(..n * f).unwrap_or(&[]);
                 linear_rows(&layer.linear2.linear, hid, n, 0..h, (out, h), a_fo, false);
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.

@@ -466,6 +466,11 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
             ));
         }
     }
+    // The kernel-only regions and the phase profile (int8 images only).
+    let kernels = kernel_report(&log, &counts, overhead.unwrap_or(0), int8_model.as_ref())?;
+    if let Some(q) = &int8_model {
+        phase_report(&log, &counts, overhead.unwrap_or(0), q, &dir, &steps)?;
+    }
     print!("{report}");
     println!(
         "check: {} steps compared bit for bit (greedy action and every Q value), {mismatches} \
@@ -504,6 +509,9 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
         for (prec, rows, mean, _, _, _) in &summary {
             measured.insert(format!("insns {key} {prec} {rows}"), *mean);
         }
+        for (name, insns) in &kernels {
+            measured.insert(format!("insns {key} kernel {name}"), *insns as f64);
+        }
         for ((prec, rows), bytes) in &stacks {
             measured.insert(format!("stack {key} {prec} {rows}"), *bytes as f64);
         }
@@ -524,6 +532,170 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
             println!("measured: {name} {v:.0}");
         }
         compare_expected(Path::new(path), key, &measured, tol)?;
+    }
+    Ok(())
+}
+
+/// Seed and rows of the firmware's kernel-only measurement (`profile_int8` in src/main.rs).
+const KERNEL_SEED: u64 = 4242;
+const PROFILE_ROWS: usize = 16;
+
+/// FNV-1a over the codes, as the firmware prints it.
+fn fnv(codes: &[i16]) -> u32 {
+    codes.iter().fold(0x811c_9dc5u32, |h, c| {
+        c.to_le_bytes()
+            .iter()
+            .fold(h, |h, b| (h ^ u32::from(*b)).wrapping_mul(0x0100_0193))
+    })
+}
+
+/// The firmware's `AGTRL kernel` lines: each kernel call's instructions (marker overhead
+/// subtracted) and instructions per MAC, with its output recomputed on the host (same seeded
+/// activations, same `LinearQ::requant_i16`) and compared by fingerprint. Returns
+/// `(name-RxINxOUT, instructions)`.
+fn kernel_report(
+    log: &str,
+    counts: &BTreeMap<u64, u64>,
+    overhead: u64,
+    model: Option<&Model<'_>>,
+) -> Result<Vec<(String, u64)>, Error> {
+    use agtrl_core::quant::{ActPoint, LayerPoint, OutCodes};
+    let mut out = Vec::new();
+    let lines: Vec<_> = log
+        .lines()
+        .filter(|l| l.starts_with("AGTRL kernel "))
+        .collect();
+    if lines.is_empty() {
+        return Ok(out);
+    }
+    let q = model
+        .and_then(|m| m.int8())
+        .ok_or("kernel lines but no int8 model")?;
+    let layer = q.layer(0).ok_or("int8 model without layer 0")?;
+    let mut rng = Rng::new(KERNEL_SEED);
+    let x: Vec<i16> = (0..PROFILE_ROWS * FFN)
+        .map(|_| rng.next_u32() as i16)
+        .collect();
+    println!(
+        "| kernel (layer 0, LinearQ::requant_i16) | rows × in → out | MACs | instructions | instr/MAC | output vs host |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for line in lines {
+        let kv = parse_kv(line);
+        let get = |k: &str| {
+            kv.get(k)
+                .copied()
+                .ok_or(format!("'{k}' missing in: {line}"))
+        };
+        let name = get("name")?;
+        let (rows, k, n): (usize, usize, usize) = (
+            get("rows")?.parse()?,
+            get("in")?.parse()?,
+            get("out")?.parse()?,
+        );
+        let macs: u64 = get("macs")?.parse()?;
+        let region: u64 = get("region")?.parse()?;
+        let (lin, point, relu) = match name {
+            "linear1" => (&layer.linear1.linear, LayerPoint::FfnHidden, true),
+            "linear2" => (&layer.linear2.linear, LayerPoint::FfnOut, false),
+            other => return Err(format!("unknown kernel '{other}'").into()),
+        };
+        let a = q.activation(ActPoint::Layer(0, point));
+        let mut y = vec![0i16; PROFILE_ROWS * FFN];
+        let mut codes = OutCodes {
+            buf: &mut y,
+            stride: n,
+            zero_point: a.zero_point,
+            lo: if relu { a.zero_point } else { a.qmin() },
+            hi: a.qmax(),
+        };
+        lin.requant_i16(&x[..rows * k], rows, 0..n, &mut codes);
+        let same = format!("{:08x}", fnv(&y[..rows * n])) == get("sum")?;
+        let insns = counts
+            .get(&region)
+            .map(|c| c.saturating_sub(overhead))
+            .ok_or(format!("no count for kernel region {region}"))?;
+        println!(
+            "| {name} | {rows} × {k} → {n} | {macs} | {insns} | {:.3} | {} |",
+            insns as f64 / macs as f64,
+            if same { "equal" } else { "DIFFERENT" }
+        );
+        if !same {
+            return Err(format!("kernel {name}: firmware output differs from the host's").into());
+        }
+        out.push((format!("{name}-{rows}x{k}x{n}"), insns));
+    }
+    Ok(out)
+}
+
+/// The firmware's `AGTRL phases` line: one int8 forward pass of the first R = 16 record with
+/// each phase between its own markers. Prints instructions and share per phase (marker
+/// overhead subtracted per region) and checks the pass's Q values against the host's step.
+fn phase_report(
+    log: &str,
+    counts: &BTreeMap<u64, u64>,
+    overhead: u64,
+    model: &Model<'_>,
+    dir: &Path,
+    steps: &BTreeMap<(String, usize), Vec<FwStep>>,
+) -> Result<(), Error> {
+    let Some(line) = log.lines().find(|l| l.starts_with("AGTRL phases ")) else {
+        return Ok(());
+    };
+    let kv = parse_kv(line);
+    let get = |k: &str| {
+        kv.get(k)
+            .copied()
+            .ok_or(format!("'{k}' missing in: {line}"))
+    };
+    let first: u64 = get("first")?.parse()?;
+    let seq = get("seq")?;
+    let rows: usize = get("rows")?.parse()?;
+    let (_, _, recs) = read_records(&dir.join(format!("obs_r{rows}.bin")))?;
+    let rec = recs.first().ok_or("no record for the phase profile")?;
+    let (_, want) = host_step(model, rec)?;
+    let q_bits = get("q")?
+        .split(',')
+        .map(|h| u32::from_str_radix(h, 16))
+        .collect::<Result<Vec<_>, _>>()?;
+    if q_bits != want {
+        return Err("phase profile: the probed forward's Q values differ from the host's".into());
+    }
+    let names = [
+        ('D', "dense (int8 linear layers: MACs, requantize, store)"),
+        ('A', "attention (q·k scores, p·v, their requantization)"),
+        ('S', "softmax (expf, sum, Q15 probabilities)"),
+        ('N', "LayerNorm (f32) + requantize"),
+        ('E', "input quantization + embedding"),
+        ('R', "rest (entry, exit)"),
+    ];
+    let mut sum = BTreeMap::new();
+    for (i, c) in seq.chars().enumerate() {
+        let n = counts
+            .get(&(first + i as u64))
+            .map(|v| v.saturating_sub(overhead))
+            .ok_or("phase region without a count")?;
+        *sum.entry(c).or_insert(0u64) += n;
+    }
+    let total: u64 = sum.values().sum();
+    let plain = steps
+        .get(&("int8".to_string(), rows))
+        .and_then(|s| s.first())
+        .and_then(|s| counts.get(&s.region))
+        .map(|c| c.saturating_sub(overhead));
+    println!(
+        "phase profile: one int8 forward, R = {rows}, record 0 ({} regions, Q values equal the host's); sum {total} instructions (the plain step of record 0: {})",
+        seq.len(),
+        plain.map_or("-".to_string(), |p| p.to_string())
+    );
+    println!("| phase | instructions | share |");
+    println!("|---|---:|---:|");
+    for (c, name) in names {
+        let n = sum.get(&c).copied().unwrap_or(0);
+        println!(
+            "| {name} | {n} | {:.1} % |",
+            100.0 * n as f64 / total.max(1) as f64
+        );
     }
     Ok(())
 }
