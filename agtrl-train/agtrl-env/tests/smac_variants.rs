@@ -6,7 +6,8 @@
 
 use agtrl_env::smac::scripted::move_towards;
 use agtrl_env::smac::{
-    Battle, RetreatPolicy, Scenario, ScriptedPolicy, SmacConfig, SmacPolicy, WinStats, evaluate,
+    Battle, Command, OpponentAi, RetreatPolicy, Scenario, ScriptedPolicy, SmacConfig, SmacPolicy,
+    WinStats, evaluate,
 };
 
 /// First attack action (SMAC: 0 no-op, 1 stop, 2–5 moves, 6 + j attack enemy j).
@@ -265,6 +266,94 @@ fn oracle_planner_table() {
         .unwrap();
         println!(
             "| oracle planner, {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
+            s.win_rate(),
+            s.wins,
+            s.episodes,
+            s.mean_return,
+            s.mean_steps
+        );
+    }
+}
+
+/// Against the chasing [`OpponentAi::Nearest`]: the scripted policy, except that an agent
+/// that a living enemy targets (read from the opponent's command: privileged information no
+/// agent has) and that is closer than `flee` steps to the side that keeps it farthest from
+/// those enemies (a move along a wall scores lower): SMAC's "drag them out" trick.
+struct Drag {
+    flee: f32,
+}
+
+impl SmacPolicy for Drag {
+    fn act(&mut self, b: &Battle, actions: &mut [usize]) {
+        ScriptedPolicy.act(b, actions);
+        let (u, na) = (b.units(), b.n_allies());
+        for (i, slot) in actions.iter_mut().enumerate() {
+            let hunters: Vec<usize> = (na..u.len())
+                .filter(|&t| {
+                    u[t].alive && u[t].cmd == Command::Attack(i) && u[t].dist(&u[i]) < self.flee
+                })
+                .collect();
+            if !u[i].alive || hunters.is_empty() {
+                continue;
+            }
+            let step = u[i].stats.speed * 0.5;
+            let score = |a: usize| {
+                let (dx, dy) = [(0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0)][a - 2];
+                let (x, y) = (u[i].x + dx * step, u[i].y + dy * step);
+                let near = hunters
+                    .iter()
+                    .map(|&t| ((x - u[t].x).powi(2) + (y - u[t].y).powi(2)).sqrt())
+                    .fold(f32::INFINITY, f32::min);
+                near + 0.3 * x.min(32.0 - x).min(y).min(32.0 - y).min(4.0)
+            };
+            if let Some(a) = (2..6)
+                .filter(|&a| b.action_available(i, a))
+                .max_by(|&a, &c| score(a).total_cmp(&score(c)))
+            {
+                *slot = a;
+            }
+        }
+    }
+}
+
+fn nearest() -> SmacConfig {
+    SmacConfig {
+        opponent: OpponentAi::Nearest,
+        ..SmacConfig::default()
+    }
+}
+
+#[test]
+fn dragging_wins_a_few_battles_against_the_chasing_opponent() {
+    // Measured on these 400 battles: drag 10 wins, scripted 0 (deterministic).
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    let s = evaluate(sc, nearest(), &mut ScriptedPolicy, 400, 1000).unwrap();
+    let d = evaluate(sc, nearest(), &mut Drag { flee: 7.0 }, 400, 1000).unwrap();
+    assert_eq!(s.wins, 0, "{s:?}");
+    assert!(d.wins >= 5, "{d:?}");
+}
+
+#[test]
+#[ignore = "prints the chasing opponent's variants table (README, SMAC 5m_vs_6m)"]
+fn nearest_variant_table() {
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    println!("5m_vs_6m, opponent Nearest, 200 episodes, seeds 1000..1200");
+    println!("| policy | win rate | return | mean steps |");
+    println!("|---|---|---|---|");
+    let mut rows: Vec<(String, Box<dyn SmacPolicy>)> = vec![
+        ("scripted focus fire".into(), Box::new(ScriptedPolicy)),
+        ("retreat".into(), Box::new(RetreatPolicy::default())),
+    ];
+    for flee in [6.0, 7.0, 8.0] {
+        rows.push((
+            format!("drag (flee when targeted within {flee})"),
+            Box::new(Drag { flee }),
+        ));
+    }
+    for (name, mut p) in rows {
+        let s = evaluate(sc, nearest(), p.as_mut(), 200, 1000).unwrap();
+        println!(
+            "| {name} | {:.3} ({}/{}) | {:.2} | {:.1} |",
             s.win_rate(),
             s.wins,
             s.episodes,
