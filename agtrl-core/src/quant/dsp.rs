@@ -270,6 +270,39 @@ fn sh_ok(sh: u32) -> bool {
     sh <= 31
 }
 
+/// [`dot_rows_i16_i8`] for 8 rows fused with [`requant_store_i16`]: the eight accumulators
+/// are requantized with `rq` = `(multiplier, 2^(right-1), right - 1)`, clamped by `clamp` and
+/// stored at `out[r·stride]`, `r < 8`, without leaving the registers. `false` (nothing
+/// written) when the `asm!` block does not apply — not Armv7E-M, `K4` not 8 or 16, a
+/// misaligned buffer, `right - 1 > 30`, or `out` shorter than `7·stride + 1` — and then the
+/// caller runs the two steps separately (which compute the same bits).
+#[inline(always)]
+pub fn dot_rows8_requant_store<const K4: usize>(
+    x: &[[[i16; 4]; K4]; 8],
+    w: &[[u8; 4]; K4],
+    bias: i32,
+    rq: (i32, i32, u32),
+    clamp: Clamp16,
+    out: &mut [i16],
+    stride: usize,
+) -> bool {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let aligned = (x.as_ptr() as usize | w.as_ptr() as usize).is_multiple_of(4);
+        let fits = stride <= usize::MAX / 16 && 7 * stride < out.len();
+        if !(aligned && fits && rq.2 <= 30) {
+            return false;
+        }
+        let params = [rq.0 as u32, rq.1 as u32, rq.2, (2 * stride) as u32];
+        asm_rows::dot_rows8_store(x, w, bias, &params, clamp, out)
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let _ = (x, w, bias, rq, clamp, out, stride);
+        false
+    }
+}
+
 /// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 mod asm_rows {
@@ -379,6 +412,68 @@ mod asm_rows {
             }
         }};
     }
+    /// Requantizes the accumulator in register `acc` in place (its low word doubles as the
+    /// 64-bit product's low half) and stores it: r0 multiplier, r1 `2^(right-1)`, r2
+    /// `right - 1`, r3 output pointer (advanced by r4 bytes), r5 and lr temporaries.
+    #[rustfmt::skip]
+    macro_rules! requant_one {
+        ($acc:literal, $sat:literal) => {
+            concat!(
+                "smull ", $acc, ", r5, ", $acc, ", r0\n",
+                "adds ", $acc, ", ", $acc, ", #0x40000000\n",
+                "adc r5, r5, #0\n",
+                "add lr, r1, r5, asr #31\n",
+                "adds ", $acc, ", ", $acc, ", lr, lsl #31\n",
+                "adc r5, r5, lr, asr #1\n",
+                "asr r5, r5, r2\n",
+                $sat, "\n",
+                "strh r5, [r3]\n",
+                "add r3, r3, r4\n",
+            )
+        };
+    }
+    /// The 8-row tile with the requantization and the store of its eight outputs fused in
+    /// (see [`super::dot_rows8_requant_store`]): after the MACs the row-7 accumulator (lr) is
+    /// spilled, the parameters come from the block at the pushed r3 and the output pointer
+    /// from the pushed r2, each row's accumulator
+    /// is requantized in its own register and stored, and row 7 is reloaded into r6 last.
+    macro_rules! tile8_store {
+        ($x:ident, $w:ident, $bias:ident, $params:ident, $out:ident, $rs:literal, [$($s:literal)*], $sat:literal) => {{
+            // SAFETY: see `dot_rows8_store`.
+            unsafe {
+                core::arch::asm!(
+                    "push {{r2, r3, r6, r7, r9}}",
+                    step8!(first, $rs),
+                    $( step8!($s, $rs), )*
+                    "str lr, [sp, #-4]!",
+                    "ldr r5, [sp, #8]",
+                    "ldm r5, {{r0, r1, r2, r4}}",
+                    "ldr r3, [sp, #4]",
+                    requant_one!("r6", $sat),
+                    requant_one!("r7", $sat),
+                    requant_one!("r8", $sat),
+                    requant_one!("r9", $sat),
+                    requant_one!("r10", $sat),
+                    requant_one!("r11", $sat),
+                    requant_one!("r12", $sat),
+                    "ldr r6, [sp], #4",
+                    requant_one!("r6", $sat),
+                    "pop {{r2, r3, r6, r7, r9}}",
+                    inout("r0") $x.as_ptr() => _,
+                    inout("r1") $w.as_ptr() => _,
+                    inout("r2") $out.as_mut_ptr() => _,
+                    inout("r3") $params.as_ptr() => _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    out("r10") _,
+                    out("r11") _,
+                    out("r12") _,
+                    inout("lr") $bias => _,
+                );
+            }
+        }};
+    }
     /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
     /// pointer waits in lr.
     macro_rules! tile4 {
@@ -461,6 +556,44 @@ mod asm_rows {
             super::Clamp16::Full => store_loop!("ssat {hi}, #16, {hi}"),
             super::Clamp16::Relu => store_loop!("usat {hi}, #15, {hi}"),
         }
+    }
+
+    /// The fused 8-row tile of [`super::dot_rows8_requant_store`].
+    ///
+    /// # Safety argument
+    /// The MAC part reads exactly what [`dot_rows`] reads (same steps, same bounds and
+    /// alignment argument: the caller checked both base pointers). The parameter block is a
+    /// local `[u32; 4]` read by one `LDM`. The stores: eight `STRH` at `out + i·2·stride`,
+    /// `i < 8`, and the caller checked `7·stride < out.len()` (and `stride <= usize::MAX /
+    /// 16`, so the byte offsets do not overflow); `STRH` needs 2-byte alignment, which
+    /// `&mut [i16]` gives. The stack: r2 (the output pointer), r3, r6, r7, r9 pushed at entry
+    /// and popped at exit, one
+    /// word spilled and reloaded in between, so `sp` and those registers end as they began.
+    /// Every other register written is declared. Flags are clobbered (`ADDS`, `SMLAD`'s Q).
+    #[inline(always)]
+    pub(super) fn dot_rows8_store<const K4: usize>(
+        x: &[[[i16; 4]; K4]; 8],
+        w: &[[u8; 4]; K4],
+        bias: i32,
+        params: &[u32; 4],
+        clamp: super::Clamp16,
+        out: &mut [i16],
+    ) -> bool {
+        use super::Clamp16::{Full, Relu};
+        match (K4, clamp) {
+            (8, Full) => {
+                tile8_store!(x, w, bias, params, out, 64, [1 2 3 4 5 6 7], "ssat r5, #16, r5")
+            }
+            (8, Relu) => {
+                tile8_store!(x, w, bias, params, out, 64, [1 2 3 4 5 6 7], "usat r5, #15, r5")
+            }
+            (16, Full) => tile8_store!(x, w, bias, params, out, 128,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
+            (16, Relu) => tile8_store!(x, w, bias, params, out, 128,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
+            _ => return false,
+        }
+        true
     }
 
     /// The `asm!` tiles into `out`: `true` for `N` = 4 / 8 and `K4` = 8 / 16, else `false`

@@ -19,7 +19,7 @@
 use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
-use super::dsp::{Clamp16, dot_rows_i16_i8, requant_store_i16};
+use super::dsp::{Clamp16, dot_rows_i16_i8, dot_rows8_requant_store, requant_store_i16};
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
@@ -694,8 +694,20 @@ impl LinearQ<'_> {
             }
             let right = shift.unsigned_abs();
             let rq = (m, 1i32 << (right - 1), right - 1);
+            // Octets of rows: MACs, requantization and store in one `asm!` block.
+            let (octs, _) = xrows.as_chunks::<8>();
             let mut start = col;
-            for blk in xrows.chunks(BLOCK) {
+            let mut fused = 0;
+            for x in octs {
+                let buf = out.buf.get_mut(start..).unwrap_or(&mut []);
+                if !dot_rows8_requant_store(x, w, b, rq, clamp, buf, stride) {
+                    break;
+                }
+                start += 8 * stride;
+                fused += 8;
+            }
+            let left = xrows.get(fused..).unwrap_or(&[]);
+            for blk in left.chunks(BLOCK) {
                 block_accs(blk, w, b, acc);
                 let buf = out.buf.get_mut(start..).unwrap_or(&mut []);
                 requant_store_i16(acc.get(..blk.len()).unwrap_or(&[]), rq, clamp, buf, stride);

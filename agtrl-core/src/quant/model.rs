@@ -1127,15 +1127,8 @@ impl<'a> QModel<'a> {
                             for t0 in (0..dh).step_by(PV_LANES) {
                                 let n = (dh - t0).min(PV_LANES);
                                 let mut acc = [0i32; PV_LANES];
-                                for (j, p) in probs.iter().enumerate().take(rows) {
-                                    if *p != 0 {
-                                        let vj = window(v, j * h + off + t0, n);
-                                        for (a, x) in acc.iter_mut().zip(vj) {
-                                            let x = i32::from(*x) - a_v.zero_point;
-                                            *a = a.wrapping_add(p * x);
-                                        }
-                                    }
-                                }
+                                let at = (h, off + t0, n);
+                                pv_accumulate(&probs, rows, v, at, a_v.zero_point, &mut acc);
                                 for (t, a) in acc.iter().enumerate().take(n) {
                                     let y = ctx_rq.apply(*a);
                                     set(ctx, i * h + off + t0 + t, store(y, a_ctx, false));
@@ -1291,6 +1284,55 @@ fn out_codes(buf: &mut [i16], stride: usize, a: ActQuant, relu: bool) -> OutCode
 fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
     let lo = if relu { a.zero_point } else { a.qmin() };
     y.saturating_add(a.zero_point).clamp(lo, a.qmax()) as i16
+}
+
+/// `acc[t] += Σ_j p_j·(v[j·h + base + t] − zp)` for `t < n` over the keys `j < rows` with
+/// `p_j ≠ 0`, wrapping (the caller bounds the sum below 2^31).
+///
+/// On Armv7E-M, for a 16-bit value point (zero point 0) and [`PV_LANES`] outputs, a key whose
+/// probability is below `2^15` (an int16 lane) has its values read as four int16 pairs and
+/// multiplied by `SMLAD` with `(p, 0)` and `(0, p)`: one instruction per MAC instead of a
+/// load, a subtraction and a multiply-add. The same products, wrapping, so the same bits; any
+/// other key (and every other target) takes the plain loop.
+#[inline(always)]
+fn pv_accumulate(
+    probs: &[i32; MAX_ROWS],
+    rows: usize,
+    v: &[i16],
+    (h, base, n): (usize, usize, usize),
+    zp: i32,
+    acc: &mut [i32; PV_LANES],
+) {
+    #[cfg(agtrl_dsp)]
+    let pairs = n == PV_LANES && zp == 0;
+    for (j, p) in probs.iter().enumerate().take(rows) {
+        if *p == 0 {
+            continue;
+        }
+        #[cfg(agtrl_dsp)]
+        if pairs && *p < PROB_ONE {
+            let start = j * h + base;
+            let Some(vj) = v
+                .get(start..start + PV_LANES)
+                .and_then(|s| <&[i16; PV_LANES]>::try_from(s).ok())
+            else {
+                continue;
+            };
+            let bytes: [[u8; 4]; PV_LANES / 2] = bytemuck::cast(*vj);
+            let (plo, phi) = (*p as u32, (*p as u32) << 16);
+            for (a, w) in acc.as_chunks_mut::<2>().0.iter_mut().zip(bytes) {
+                let w = u32::from_le_bytes(w);
+                a[0] = super::dsp::smlad(plo, w, a[0]);
+                a[1] = super::dsp::smlad(phi, w, a[1]);
+            }
+            continue;
+        }
+        let vj = window(v, j * h + base, n);
+        for (a, x) in acc.iter_mut().zip(vj) {
+            let x = i32::from(*x) - zp;
+            *a = a.wrapping_add(p * x);
+        }
+    }
 }
 
 /// Attention probabilities of one query row as Q15 integers: `probs[j] = round(p_j × 2^15)` for

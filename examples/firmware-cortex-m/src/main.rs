@@ -292,13 +292,80 @@ fn dsp_selftest() -> bool {
         runs,
         tile_bad
     );
+    let fused = [
+        fused_selftest::<8>(&mut rng),
+        fused_selftest::<16>(&mut rng),
+    ];
+    let (fused_runs, fused_bad) = fused
+        .iter()
+        .fold((0, 0), |(r, b), (ran, wrong)| (r + ran, b + wrong));
+    hprintln!(
+        "AGTRL dsp-selftest kernel=dot_rows8_requant_store asm-runs={} mismatches={}",
+        fused_runs,
+        fused_bad
+    );
     let store_bad = requant_store_selftest(&mut rng);
     hprintln!(
         "AGTRL dsp-selftest kernel=requant_store_i16 trials={} mismatches={}",
         STORE_TRIALS,
         store_bad
     );
-    bad == 0 && tile_bad == 0 && store_bad == 0 && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
+    bad == 0
+        && tile_bad == 0
+        && fused_bad == 0
+        && store_bad == 0
+        && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
+        && fused_runs == fused.len() as u32 * FUSED_TRIALS
+}
+
+/// Random tiles per shape in [`fused_selftest`].
+const FUSED_TRIALS: u32 = 300;
+
+/// `dot_rows8_requant_store` (MACs, requantization and store in one `asm!` block) against
+/// the portable tile followed by the portable store, on random tiles, shifts 1..=31, both
+/// clamps and strides 1..=70, into a buffer whose other slots must stay untouched.
+/// Returns (asm runs, mismatches).
+fn fused_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) {
+    use agtrl_core::quant::dsp::{
+        Clamp16, dot_rows_i16_i8_portable, dot_rows8_requant_store, requant_store_i16_portable,
+    };
+    let mut t = Tile::<8, K4> {
+        x: [[[0; 4]; K4]; 8],
+        spare: [0; 4],
+        w: [[0; 4]; K4],
+    };
+    let (mut runs, mut bad) = (0u32, 0u32);
+    let mut got = [0i16; 7 * 70 + 8];
+    let mut want = [0i16; 7 * 70 + 8];
+    for trial in 0..FUSED_TRIALS {
+        for v in t.x.iter_mut().flatten().flatten() {
+            *v = rng.next_u32() as i16;
+        }
+        for v in t.w.iter_mut().flatten() {
+            *v = rng.next_u32() as u8;
+        }
+        let bias = rng.next_u32() as i32 >> (rng.next_u32() % 8);
+        let m = (1 << 30) | (rng.next_u32() as i32 & 0x3FFF_FFFF);
+        let right = 1 + rng.next_u32() % 31;
+        let rq = (m, 1i32 << (right - 1), right - 1);
+        let clamp = if trial % 2 == 0 {
+            Clamp16::Full
+        } else {
+            Clamp16::Relu
+        };
+        let stride = 1 + (rng.next_u32() % 70) as usize;
+        let len = 7 * stride + 1;
+        got.fill(0x1234);
+        want.fill(0x1234);
+        if dot_rows8_requant_store(&t.x, &t.w, bias, rq, clamp, &mut got[..len], stride) {
+            runs += 1;
+        }
+        let acc = dot_rows_i16_i8_portable(&t.x, &t.w, bias);
+        requant_store_i16_portable(&acc, rq, clamp, &mut want[..len], stride);
+        bad += u32::from(got != want);
+    }
+    let _ = t.spare;
+    (runs, bad)
 }
 
 /// Random store calls in [`requant_store_selftest`].
