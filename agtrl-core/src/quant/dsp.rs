@@ -303,6 +303,60 @@ pub fn dot_rows8_requant_store<const K4: usize>(
     }
 }
 
+/// One octet of rows through `n = w.len()` output channels: for each channel `c`,
+/// [`dot_rows8_requant_store`] with `bias[c]` and `rq[c] = (multiplier, shift)` (a right
+/// shift: `shift` in `-31..=-1`, multiplier not `i32::MIN`), storing row `r` of channel `c` at
+/// `out[c + r·stride]` — the whole channel loop in one `asm!` block. `false` (nothing
+/// written) when it does not apply: not Armv7E-M, `K4` not 8 or 16, no channel, a short or
+/// misaligned buffer, or a channel whose requantization is not such a right shift.
+#[inline(always)]
+pub fn dot_rows8_layer<const K4: usize>(
+    x: &[[[i16; 4]; K4]; 8],
+    w: &[[[u8; 4]; K4]],
+    bias: &[i32],
+    rq: &[[i32; 2]],
+    clamp: Clamp16,
+    out: &mut [i16],
+    stride: usize,
+) -> bool {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let n = w.len();
+        let aligned = (x.as_ptr() as usize
+            | w.as_ptr() as usize
+            | bias.as_ptr() as usize
+            | rq.as_ptr() as usize)
+            .is_multiple_of(4);
+        let fits = n >= 1
+            && bias.len() >= n
+            && rq.len() >= n
+            && stride <= usize::MAX / 16
+            && (n - 1) + 7 * stride < out.len();
+        let shifts_ok = rq
+            .iter()
+            .take(n)
+            .all(|[m, s]| *m != i32::MIN && (-31..=-1).contains(s));
+        if !(aligned && fits && shifts_ok) {
+            return false;
+        }
+        let mut state = [
+            x.as_ptr() as u32,
+            w.as_ptr() as u32,
+            bias.as_ptr() as u32,
+            rq.as_ptr() as u32,
+            out.as_mut_ptr() as u32,
+            (2 * stride) as u32,
+            n as u32,
+        ];
+        asm_rows::dot_rows8_layer::<K4>(&mut state, clamp)
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let _ = (x, w, bias, rq, clamp, out, stride);
+        false
+    }
+}
+
 /// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 mod asm_rows {
@@ -474,6 +528,68 @@ mod asm_rows {
             }
         }};
     }
+    /// [`tile8_store!`] over `n` channels in one block (see [`super::dot_rows8_layer`]). The
+    /// loop state lives in a `[u32; 7]` block — `xp, wp, bias, rq, out, 2·stride, n` — whose
+    /// address is the first word of the frame; per channel: its bias starts the MACs, its
+    /// `(multiplier, shift)` pair becomes `(m, 2^(right-1), right-1)` in registers, the eight
+    /// outputs are requantized and stored, and the pointers advance.
+    macro_rules! layer8 {
+        ($state:ident, $rs:literal, $wstep:literal, [$($s:literal)*], $sat:literal) => {{
+            // SAFETY: see `dot_rows8_layer`.
+            unsafe {
+                core::arch::asm!(
+                    "push {{r2, r3, r6, r7, r9}}",
+                    "3:",
+                    "ldr r5, [sp]",
+                    "ldm r5, {{r0, r1, r2}}",
+                    "ldr lr, [r2]",
+                    step8!(first, $rs),
+                    $( step8!($s, $rs), )*
+                    "str lr, [sp, #-4]!",
+                    "ldr r5, [sp, #4]",
+                    "ldr r3, [r5, #12]",
+                    "ldrd r0, r2, [r3]",
+                    "mvn r2, r2",
+                    "mov r1, #1",
+                    "lsl r1, r1, r2",
+                    "ldr r3, [r5, #16]",
+                    "ldr r4, [r5, #20]",
+                    requant_one!("r6", $sat),
+                    requant_one!("r7", $sat),
+                    requant_one!("r8", $sat),
+                    requant_one!("r9", $sat),
+                    requant_one!("r10", $sat),
+                    requant_one!("r11", $sat),
+                    requant_one!("r12", $sat),
+                    "ldr r6, [sp], #4",
+                    requant_one!("r6", $sat),
+                    "ldr r5, [sp]",
+                    "ldm r5, {{r0, r1, r2, r3, r4}}",
+                    concat!("add r1, r1, #", $wstep),
+                    "add r2, r2, #4",
+                    "add r3, r3, #8",
+                    "add r4, r4, #2",
+                    "stm r5, {{r0, r1, r2, r3, r4}}",
+                    "ldr r0, [r5, #24]",
+                    "subs r0, r0, #1",
+                    "str r0, [r5, #24]",
+                    "bne 3b",
+                    "pop {{r2, r3, r6, r7, r9}}",
+                    inout("r2") $state.as_mut_ptr() => _,
+                    out("r0") _,
+                    out("r1") _,
+                    out("r3") _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    out("r10") _,
+                    out("r11") _,
+                    out("r12") _,
+                    out("lr") _,
+                );
+            }
+        }};
+    }
     /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
     /// pointer waits in lr.
     macro_rules! tile4 {
@@ -590,6 +706,39 @@ mod asm_rows {
             (16, Full) => tile8_store!(x, w, bias, params, out, 128,
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
             (16, Relu) => tile8_store!(x, w, bias, params, out, 128,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
+            _ => return false,
+        }
+        true
+    }
+
+    /// The channel loop of [`super::dot_rows8_layer`] over `state` =
+    /// `[xp, wp, bias, rq, out, 2·stride, n]`.
+    ///
+    /// # Safety argument
+    /// The caller ([`super::dot_rows8_layer`]) built `state` from live borrows and checked:
+    /// `n >= 1`; `w`, `bias` and `rq` hold at least `n` rows / values / pairs and are 4-byte
+    /// aligned (`LDRD` of the pair, `LDRD` of activations); `x` is one aligned octet of rows;
+    /// `(n − 1) + 7·stride < out.len()` and `stride <= usize::MAX / 16`. Channel `c` (`c < n`)
+    /// reads weight row `c` (`4·K4` bytes at `wp + c·4K4`, the same offsets as [`dot_rows`]),
+    /// `bias[c]`, `rq[c]`, and the octet (same reads as [`dot_rows`]); it writes `out[c +
+    /// r·stride]` for `r < 8`, all in bounds. The counter `n` reaches 0 after exactly `n`
+    /// channels (`SUBS` … `BNE`). The block writes only `state` (its own loop variables, a
+    /// local the `&mut` makes exclusive), `out` and declared registers; r2, r3, r6, r7, r9
+    /// are pushed first and popped last, and one spilled word is reloaded, so `sp` ends as it
+    /// began. The Q flag and the condition flags are clobbered.
+    #[inline(always)]
+    pub(super) fn dot_rows8_layer<const K4: usize>(
+        state: &mut [u32; 7],
+        clamp: super::Clamp16,
+    ) -> bool {
+        use super::Clamp16::{Full, Relu};
+        match (K4, clamp) {
+            (8, Full) => layer8!(state, 64, 32, [1 2 3 4 5 6 7], "ssat r5, #16, r5"),
+            (8, Relu) => layer8!(state, 64, 32, [1 2 3 4 5 6 7], "usat r5, #15, r5"),
+            (16, Full) => layer8!(state, 128, 64,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
+            (16, Relu) => layer8!(state, 128, 64,
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
             _ => return false,
         }

@@ -19,7 +19,9 @@
 use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
-use super::dsp::{Clamp16, dot_rows_i16_i8, dot_rows8_requant_store, requant_store_i16};
+use super::dsp::{
+    Clamp16, dot_rows_i16_i8, dot_rows8_layer, dot_rows8_requant_store, requant_store_i16,
+};
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
@@ -57,7 +59,7 @@ impl<'a> I8s<'a> {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LeI32s<'a>(pub &'a [u8]);
 
-impl LeI32s<'_> {
+impl<'a> LeI32s<'a> {
     /// Number of values.
     #[inline]
     pub fn len(self) -> usize {
@@ -68,6 +70,18 @@ impl LeI32s<'_> {
     pub fn is_empty(self) -> bool {
         self.0.len() < 4
     }
+    /// The values as a native `&[i32]`, zero-copy, when the bytes are 4-byte aligned on a
+    /// little-endian target (a validated model's tensors are 16-byte aligned within the file);
+    /// `None` otherwise.
+    #[inline]
+    pub fn as_i32s(self) -> Option<&'a [i32]> {
+        if cfg!(target_endian = "little") {
+            bytemuck::try_cast_slice(self.0).ok()
+        } else {
+            None
+        }
+    }
+
     /// Value `i`, or `0` past the end (never reached on a validated model).
     #[inline]
     pub fn get(self, i: usize) -> i32 {
@@ -675,6 +689,27 @@ impl LinearQ<'_> {
     ) {
         let c0 = channels.start;
         let stride = out.stride.max(1);
+        // Whole octets of rows through every channel, one `asm!` block per octet (when the
+        // parameter tensors are aligned and every channel is a plain right shift).
+        let mut skip = 0;
+        let rq_pairs = self.requant.as_i32s().map(|r| r.as_chunks::<2>().0);
+        if let (Some(ws), Some(bs), Some(rs)) = (
+            wrows.get(channels.clone()),
+            self.bias.as_i32s().and_then(|b| b.get(channels.clone())),
+            rq_pairs.and_then(|r| r.get(channels.clone())),
+        ) {
+            for x in xrows.as_chunks::<8>().0 {
+                let buf = out.buf.get_mut(skip * stride..).unwrap_or(&mut []);
+                if !dot_rows8_layer(x, ws, bs, rs, clamp, buf, stride) {
+                    break;
+                }
+                skip += 8;
+            }
+        }
+        let xrows = xrows.get(skip..).unwrap_or(&[]);
+        if xrows.is_empty() {
+            return;
+        }
         for c in channels {
             let Some(w) = wrows.get(c) else {
                 return;
@@ -684,7 +719,7 @@ impl LinearQ<'_> {
             let col = c - c0;
             if m == i32::MIN || !(-31..=-1).contains(&shift) {
                 let q = Requant::new(m, shift);
-                let mut r = 0;
+                let mut r = skip;
                 for blk in xrows.chunks(BLOCK) {
                     block_accs(blk, w, b, acc);
                     store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, col);
@@ -696,7 +731,7 @@ impl LinearQ<'_> {
             let rq = (m, 1i32 << (right - 1), right - 1);
             // Octets of rows: MACs, requantization and store in one `asm!` block.
             let (octs, _) = xrows.as_chunks::<8>();
-            let mut start = col;
+            let mut start = skip * stride + col;
             let mut fused = 0;
             for x in octs {
                 let buf = out.buf.get_mut(start..).unwrap_or(&mut []);

@@ -304,6 +304,16 @@ fn dsp_selftest() -> bool {
         fused_runs,
         fused_bad
     );
+    let (layer_runs, layer_bad) = {
+        let (a, b) = layer_selftest::<8>(&mut rng);
+        let (c, d) = layer_selftest::<16>(&mut rng);
+        (a + c, b + d)
+    };
+    hprintln!(
+        "AGTRL dsp-selftest kernel=dot_rows8_layer asm-runs={} mismatches={}",
+        layer_runs,
+        layer_bad
+    );
     let store_bad = requant_store_selftest(&mut rng);
     hprintln!(
         "AGTRL dsp-selftest kernel=requant_store_i16 trials={} mismatches={}",
@@ -313,9 +323,11 @@ fn dsp_selftest() -> bool {
     bad == 0
         && tile_bad == 0
         && fused_bad == 0
+        && layer_bad == 0
         && store_bad == 0
         && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
         && fused_runs == fused.len() as u32 * FUSED_TRIALS
+        && layer_runs == 2 * LAYER_TRIALS
 }
 
 /// Random tiles per shape in [`fused_selftest`].
@@ -365,6 +377,95 @@ fn fused_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         bad += u32::from(got != want);
     }
     let _ = t.spare;
+    (runs, bad)
+}
+
+/// Random calls per shape in [`layer_selftest`].
+const LAYER_TRIALS: u32 = 100;
+/// Most channels per call in [`layer_selftest`].
+const LAYER_CHANNELS: usize = 12;
+
+/// Weight rows, biases and `(multiplier, shift)` pairs with the alignment the layer kernel
+/// needs.
+#[repr(C, align(8))]
+struct LayerParams<const K4: usize> {
+    w: [[[u8; 4]; K4]; LAYER_CHANNELS],
+    bias: [i32; LAYER_CHANNELS],
+    rq: [[i32; 2]; LAYER_CHANNELS],
+}
+
+/// `dot_rows8_layer` (the whole channel loop of one octet of rows in one `asm!` block)
+/// against the portable tile and store per channel, on 1..=12 random channels with shifts
+/// -31..=-1, both clamps and strides `n..=n+40`; then the same call with one channel's shift
+/// made non-negative, which the kernel must decline. Returns (asm runs, mismatches).
+fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) {
+    use agtrl_core::quant::dsp::{
+        Clamp16, dot_rows_i16_i8_portable, dot_rows8_layer, requant_store_i16_portable,
+    };
+    let mut t = Tile::<8, K4> {
+        x: [[[0; 4]; K4]; 8],
+        spare: [0; 4],
+        w: [[0; 4]; K4],
+    };
+    let mut p = LayerParams::<K4> {
+        w: [[[0; 4]; K4]; LAYER_CHANNELS],
+        bias: [0; LAYER_CHANNELS],
+        rq: [[0; 2]; LAYER_CHANNELS],
+    };
+    let (mut runs, mut bad) = (0u32, 0u32);
+    let mut got = [0i16; 8 * (LAYER_CHANNELS + 40)];
+    let mut want = [0i16; 8 * (LAYER_CHANNELS + 40)];
+    for trial in 0..LAYER_TRIALS {
+        for v in t.x.iter_mut().flatten().flatten() {
+            *v = rng.next_u32() as i16;
+        }
+        for v in p.w.iter_mut().flatten().flatten() {
+            *v = rng.next_u32() as u8;
+        }
+        for (b, rq) in p.bias.iter_mut().zip(p.rq.iter_mut()) {
+            *b = rng.next_u32() as i32 >> (rng.next_u32() % 8);
+            *rq = [
+                (1 << 30) | (rng.next_u32() as i32 & 0x3FFF_FFFF),
+                -1 - (rng.next_u32() % 31) as i32,
+            ];
+        }
+        let n = 1 + (rng.next_u32() as usize % LAYER_CHANNELS);
+        let stride = n + (rng.next_u32() % 41) as usize;
+        let len = (n - 1) + 7 * stride + 1;
+        let clamp = if trial % 2 == 0 {
+            Clamp16::Full
+        } else {
+            Clamp16::Relu
+        };
+        got.fill(0x2468);
+        want.fill(0x2468);
+        let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        if dot_rows8_layer(&t.x, w, b, rq, clamp, &mut got[..len], stride) {
+            runs += 1;
+        }
+        for c in 0..n {
+            let acc = dot_rows_i16_i8_portable(&t.x, &p.w[c], p.bias[c]);
+            let right = p.rq[c][1].unsigned_abs();
+            let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
+            requant_store_i16_portable(&acc, q, clamp, &mut want[c..len], stride);
+        }
+        bad += u32::from(got != want);
+        // A channel with a left shift: the kernel must not run (and write nothing).
+        p.rq[n - 1][1] = 0;
+        let before = got;
+        let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        bad += u32::from(dot_rows8_layer(
+            &t.x,
+            w,
+            b,
+            rq,
+            clamp,
+            &mut got[..len],
+            stride,
+        ));
+        bad += u32::from(got != before);
+    }
+    let _ = (t.w, t.spare);
     (runs, bad)
 }
 
