@@ -159,9 +159,34 @@ impl Multiplier64 {
     /// Exactly `multiply_by_quantized_multiplier_64(x, multiplier, shift)`.
     #[inline(always)]
     pub fn apply(self, x: i64) -> i32 {
-        let x = x.clamp(-ACC64_LIMIT, ACC64_LIMIT - 1);
-        let result = (x * self.reduced + self.round) >> self.shift;
-        result.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+        // In range (always, on a validated model): one unsigned compare instead of a clamp.
+        let in_range = (x.wrapping_add(ACC64_LIMIT) as u64) < (2 * ACC64_LIMIT) as u64;
+        let x = if in_range {
+            x
+        } else {
+            x.clamp(-ACC64_LIMIT, ACC64_LIMIT - 1)
+        };
+        // |x| <= 2^47 and reduced <= 2^15: |p| < 2^62.
+        let p = x * self.reduced + self.round;
+        if self.shift >= 32 {
+            // floor(p / 2^s) = floor(floor(p / 2^32) / 2^(s - 32)), and |p >> 32| < 2^30: the
+            // result fits an i32 without the clamp, from the high word alone.
+            ((p >> 32) as i32) >> (self.shift - 32)
+        } else {
+            // 8 <= s < 32: the funnel shift of the two words, and the saturation decided by
+            // the shifted high word (the result fits iff it is the low word's sign).
+            let s = self.shift & 31;
+            let (lo, hi) = (p as u32, (p >> 32) as i32);
+            let y = ((lo >> s) | ((hi as u32) << ((32 - s) & 31))) as i32;
+            let y_hi = hi >> s;
+            if y_hi == y >> 31 {
+                y
+            } else if y_hi < 0 {
+                i32::MIN
+            } else {
+                i32::MAX
+            }
+        }
     }
 }
 

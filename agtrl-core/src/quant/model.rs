@@ -1014,16 +1014,22 @@ impl<'a> QModel<'a> {
                 *dst = a_in.quantize(obs.get(r0 * d + i).copied().unwrap_or(0.0)) as i16;
             }
             let staged = ffn.get(..n * d).unwrap_or(&[]);
+            // The code range after the fused ReLU ([`store`] with `relu`), read once.
+            let (zp, hi) = (a_emb.zero_point, a_emb.qmax());
+            let x_rows = x.get_mut(r0 * h..).unwrap_or(&mut []);
+            let res_rows = res_a.get_mut(r0..).unwrap_or(&mut []);
             for c in 0..h {
                 let wrow = emb.weights.0.get(2 * c * d..2 * (c + 1) * d).unwrap_or(&[]);
                 let bias = emb.bias.get(c);
                 let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
                 let scale = a_in.scale * emb.w_scale.at(c);
-                for (i, xin) in staged.chunks_exact(d.max(1)).enumerate() {
+                let rows_out = x_rows.chunks_exact_mut(h.max(1)).zip(res_rows.iter_mut());
+                for (xin, (xrow, rrow)) in staged.chunks_exact(d.max(1)).zip(rows_out) {
                     let acc = dot_i16_le_i64(xin, wrow, bias);
-                    let r = r0 + i;
-                    set(x, r * h + c, store(rq.apply(acc), a_emb, true));
-                    if let Some(slot) = res_a.get_mut(r).and_then(|row| row.get_mut(c)) {
+                    if let Some(slot) = xrow.get_mut(c) {
+                        *slot = rq.apply(acc).saturating_add(zp).clamp(zp, hi) as i16;
+                    }
+                    if let Some(slot) = rrow.get_mut(c) {
                         // `.max(0.0)` as libm's `fmaxf` gives it, without the call.
                         let y = i64_to_f32(acc) * scale;
                         *slot = if y.is_nan() || y < 0.0 { 0.0 } else { y };
