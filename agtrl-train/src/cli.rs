@@ -278,6 +278,9 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalReport) {
     if let Some(o) = ov.smac_opponent {
         println!("{:<28} {}", "smac opponent", o.name());
     }
+    if let Some(h) = ov.handicap {
+        println!("{:<28} {h} (not the real task)", "handicap");
+    }
     println!("{:<28} {}", "episodes", r.episodes);
     println!(
         "{:<28} {:.3} ± {:.3}",
@@ -362,6 +365,9 @@ fn eval_name(ov: &EvalOverrides, episodes: usize, seed: u64) -> String {
     }
     if let Some(v) = ov.smac_opponent {
         s.push_str(&format!("-vs-{}", v.name()));
+    }
+    if let Some(v) = ov.handicap {
+        s.push_str(&format!("-handicap{v}"));
     }
     s.push_str(".json");
     s

@@ -304,6 +304,9 @@ pub struct SmacComparison {
     pub env: String,
     /// The built-in opponent every row played.
     pub opponent: agtrl_env::smac::OpponentAi,
+    /// The curriculum handicap every row played at (`None`: the real map).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub handicap: Option<f32>,
     /// Battles per row.
     pub episodes: usize,
     /// First reset seed.
@@ -312,20 +315,29 @@ pub struct SmacComparison {
     pub rows: Vec<SmacRow>,
 }
 
-/// Runs the SMAC comparison against `opponent` (default: the run's own).
+/// What a SMAC comparison plays against: `None`s keep the run's opponent and the real map.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SmacSetup {
+    /// The built-in opponent (default: the run's own).
+    pub opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// A curriculum handicap level instead of the real map (diagnostics).
+    pub handicap: Option<f32>,
+}
+
+/// Runs the SMAC comparison against `setup`'s opponent and handicap.
 pub fn compare_smac(
     policy: &Policy,
     cfg: &TrainConfig,
     episodes: usize,
     seed0: u64,
-    opponent: Option<agtrl_env::smac::OpponentAi>,
+    setup: SmacSetup,
     device: &Device,
 ) -> Result<SmacComparison, EnvError> {
     use agtrl_env::smac::{
-        RandomPolicy, RetreatPolicy, Scenario, ScriptedPolicy as SmacScripted, SmacConfig,
-        SmacPolicy, StopPolicy, evaluate as smac_evaluate,
+        Battle, RandomPolicy, RetreatPolicy, Scenario, ScriptedPolicy as SmacScripted, SmacConfig,
+        SmacPolicy, StopPolicy, evaluate_battle,
     };
-    let opponent = opponent.or(cfg.smac_opponent).unwrap_or_default();
+    let opponent = setup.opponent.or(cfg.smac_opponent).unwrap_or_default();
     let scenario = cfg
         .env
         .strip_prefix("smac:")
@@ -336,6 +348,7 @@ pub fn compare_smac(
     let sc = Scenario::by_name(scenario)?;
     let ov = EvalOverrides {
         smac_opponent: Some(opponent),
+        handicap: setup.handicap,
         ..EvalOverrides::default()
     };
     let mut envs = crate::inference::build_envs(cfg, &ov, episodes.min(25))?;
@@ -363,8 +376,10 @@ pub fn compare_smac(
         ("random", Box::new(RandomPolicy::new(7))),
         ("stop", Box::new(StopPolicy)),
     ];
+    let mut battle = Battle::new(sc, config, seed0)?;
+    battle.set_enemy_health(setup.handicap.unwrap_or(1.0))?;
     for (name, mut p) in refs {
-        let s = smac_evaluate(sc, config, p.as_mut(), episodes, seed0)?;
+        let s = evaluate_battle(&mut battle, p.as_mut(), episodes, seed0)?;
         rows.push(SmacRow {
             policy: name.into(),
             wins: s.wins,
@@ -375,6 +390,7 @@ pub fn compare_smac(
     Ok(SmacComparison {
         env: cfg.env.clone(),
         opponent,
+        handicap: setup.handicap,
         episodes,
         seed0,
         rows,
@@ -385,11 +401,17 @@ impl std::fmt::Display for SmacComparison {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "{} battles per row, reset seeds {}..{}, opponent {}, greedy trained policy",
+            "{} battles per row, reset seeds {}..{}, opponent {}{}, greedy trained policy",
             self.episodes,
             self.seed0,
             self.seed0 + self.episodes as u64 - 1,
-            self.opponent.name()
+            self.opponent.name(),
+            match self.handicap {
+                Some(h) => format!(
+                    ", handicap {h} (enemies start with that health share; not the real map)"
+                ),
+                None => String::new(),
+            }
         )?;
         writeln!(f, "| {} | policy | win rate | wins | return |", self.env)?;
         writeln!(f, "|---|---|---|---|---|")?;
@@ -411,7 +433,7 @@ pub fn run(
     run_dir: &std::path::Path,
     episodes: usize,
     seed0: u64,
-    opponent: Option<agtrl_env::smac::OpponentAi>,
+    smac: SmacSetup,
     json: Option<&std::path::Path>,
 ) -> anyhow::Result<()> {
     use anyhow::Context;
@@ -420,10 +442,13 @@ pub fn run(
     }
     let cfg = crate::run::load_config(run_dir)?;
     if cfg.env.starts_with("smac:") {
-        return run_smac(run_dir, &cfg, episodes, seed0, opponent, json);
+        return run_smac(run_dir, &cfg, episodes, seed0, smac, json);
     }
-    if opponent.is_some() {
-        anyhow::bail!("--smac-opponent needs a SMAC run, not {}", cfg.env);
+    if smac != SmacSetup::default() {
+        anyhow::bail!(
+            "--smac-opponent and --handicap need a SMAC run, not {}",
+            cfg.env
+        );
     }
     let env = mpe_env(&cfg).context("cannot build the evaluation environment")?;
     let rows = if cfg.has(Ablation::NoGraph) {
@@ -451,7 +476,7 @@ fn run_smac(
     cfg: &TrainConfig,
     episodes: usize,
     seed0: u64,
-    opponent: Option<agtrl_env::smac::OpponentAi>,
+    setup: SmacSetup,
     json: Option<&std::path::Path>,
 ) -> anyhow::Result<()> {
     use anyhow::Context;
@@ -470,9 +495,14 @@ fn run_smac(
     let device = crate::backend::device();
     let policy = Policy::from_tensors(&pcfg, &tensors, &device)
         .with_context(|| format!("{}", model_path.display()))?;
-    let c = compare_smac(&policy, cfg, episodes, seed0, opponent, &device)?;
+    let c = compare_smac(&policy, cfg, episodes, seed0, setup, &device)?;
     print!("{c}");
-    let suffix = opponent.map_or(String::new(), |o| format!("-vs-{}", o.name()));
+    let mut suffix = setup
+        .opponent
+        .map_or(String::new(), |o| format!("-vs-{}", o.name()));
+    if let Some(h) = setup.handicap {
+        suffix.push_str(&format!("-handicap{h}"));
+    }
     let path = json.map(std::path::Path::to_path_buf).unwrap_or_else(|| {
         run_dir.join(format!(
             "compare-scripted-ep{episodes}-s{seed0}{suffix}.json"

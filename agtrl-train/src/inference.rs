@@ -34,6 +34,10 @@ pub struct EvalOverrides {
     /// SMAC: the built-in opponent (default: the one the run trained against).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// A curriculum level to evaluate at instead of the real task (diagnostics:
+    /// [`agtrl_env::MultiAgentEnv::set_handicap`]; SMAC: the enemies' start health).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub handicap: Option<f32>,
 }
 
 /// The entity view a run trains (or evaluates) with.
@@ -66,6 +70,9 @@ pub fn build_envs(
     for _ in 0..n.max(1) {
         let mut e = make_env(&cfg.env, &opts)?;
         e.set_view(view)?;
+        if let Some(h) = ov.handicap {
+            e.set_handicap(h)?;
+        }
         envs.push(e);
     }
     EnvBatch::new(envs, !cfg.has(Ablation::NoGraph))

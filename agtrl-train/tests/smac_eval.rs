@@ -412,7 +412,9 @@ fn handicap_trains_into_the_config_and_bad_use_is_refused_early() {
 /// table's protocol), all against the run's opponent or `--smac-opponent`.
 #[test]
 fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
-    use agtrl_env::smac::{OpponentAi, Scenario, ScriptedPolicy, SmacConfig, evaluate};
+    use agtrl_env::smac::{
+        Battle, OpponentAi, Scenario, ScriptedPolicy, SmacConfig, evaluate_battle,
+    };
     let out = tmp("compare");
     let o = out.to_str().unwrap();
     ok(&agtrl(&[
@@ -437,11 +439,17 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };
     let sc = Scenario::by_name("5m_vs_6m").unwrap();
-    for (opp, extra) in [
-        (OpponentAi::FocusFire, &[][..]),
-        (OpponentAi::Nearest, &["--smac-opponent", "nearest"][..]),
+    for (case, opp, level, extra) in [
+        (0, OpponentAi::FocusFire, 1.0, &[][..]),
+        (
+            1,
+            OpponentAi::Nearest,
+            1.0,
+            &["--smac-opponent", "nearest"][..],
+        ),
+        (2, OpponentAi::FocusFire, 0.6, &["--handicap", "0.6"][..]),
     ] {
-        let json = out.join(format!("cmp-{}.json", opp.name()));
+        let json = out.join(format!("cmp-{case}.json"));
         let mut args = vec![
             "compare-scripted",
             "--run",
@@ -473,11 +481,20 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
             opponent: opp,
             ..SmacConfig::default()
         };
-        let s = evaluate(sc, cfg, &mut ScriptedPolicy, 6, 1000).unwrap();
+        let mut battle = Battle::new(sc, cfg, 0).unwrap();
+        battle.set_enemy_health(level).unwrap();
+        let s = evaluate_battle(&mut battle, &mut ScriptedPolicy, 6, 1000).unwrap();
+        if level < 1.0 {
+            assert_eq!(c["handicap"], 0.6);
+            assert!(
+                s.wins > 0,
+                "the handicap is applied to the scripted rows: {s:?}"
+            );
+        }
         assert_eq!(rows[1]["wins"], s.wins);
         assert!((rows[1]["mean_return"].as_f64().unwrap() - s.mean_return).abs() < 1e-9);
         // The trained row is `agtrl eval` on the same battles against the same opponent.
-        let ev = out.join(format!("ev-{}.json", opp.name()));
+        let ev = out.join(format!("ev-{case}.json"));
         let mut args = vec![
             "eval",
             "--run",

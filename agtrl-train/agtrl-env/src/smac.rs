@@ -41,6 +41,7 @@ pub use features::{ENTITY_FEAT_DIM, ENTITY_FEATURES, Layout};
 pub use scenario::{SCENARIOS, Scenario, Terrain, scenario_names};
 pub use scripted::{
     RandomPolicy, RetreatPolicy, ScriptedPolicy, SmacPolicy, StopPolicy, WinStats, evaluate,
+    evaluate_battle,
 };
 pub use sim::{Battle, Command, OpponentAi, SmacConfig, SmacStep, Unit};
 pub use units::{UnitStats, UnitType};

@@ -50,6 +50,10 @@ enum Cmd {
         /// SMAC: play every row against this built-in opponent (default: the run's).
         #[arg(long, value_parser = parse_opponent)]
         smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+        /// SMAC diagnostics: every row at this curriculum handicap (enemy start-health
+        /// fraction in (0, 1]) instead of the real map.
+        #[arg(long, value_name = "LEVEL")]
+        handicap: Option<f32>,
         /// JSON output (default: RUN/compare-scripted-ep<E>-s<S>.json).
         #[arg(long)]
         json: Option<PathBuf>,
@@ -242,6 +246,10 @@ struct EvalArgs {
     /// SMAC: evaluate against this built-in opponent (default: the run's).
     #[arg(long, value_parser = parse_opponent)]
     smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// Diagnostics: evaluate at this curriculum handicap level in (0, 1] instead of the
+    /// real task (SMAC: the enemies' start-health fraction).
+    #[arg(long, value_name = "LEVEL")]
+    handicap: Option<f32>,
     /// Evaluation seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -393,6 +401,7 @@ fn main() -> ExitCode {
                 agents: a.agents,
                 fov: a.fov,
                 smac_opponent: a.smac_opponent,
+                handicap: a.handicap,
             };
             cli::eval(
                 &a.run,
@@ -408,8 +417,18 @@ fn main() -> ExitCode {
             episodes,
             seed,
             smac_opponent,
+            handicap,
             json,
-        } => agtrl_train::compare::run(&run, episodes, seed, smac_opponent, json.as_deref()),
+        } => agtrl_train::compare::run(
+            &run,
+            episodes,
+            seed,
+            agtrl_train::compare::SmacSetup {
+                opponent: smac_opponent,
+                handicap,
+            },
+            json.as_deref(),
+        ),
         Cmd::Summary { runs, json } => agtrl_train::summary::print(&runs, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),

@@ -252,12 +252,23 @@ pub fn evaluate(
     seed: u64,
 ) -> Result<WinStats, EnvError> {
     let mut battle = Battle::new(scenario, config, seed)?;
+    evaluate_battle(&mut battle, policy, episodes, seed)
+}
+
+/// [`evaluate`] on a battle set up by the caller (e.g. with a curriculum handicap,
+/// [`Battle::set_enemy_health`]); episode k is `battle.reset(seed + k)`.
+pub fn evaluate_battle(
+    battle: &mut Battle,
+    policy: &mut dyn SmacPolicy,
+    episodes: usize,
+    seed: u64,
+) -> Result<WinStats, EnvError> {
     let mut actions = vec![0; battle.n_allies()];
     let (mut wins, mut timeouts, mut ret, mut steps) = (0, 0, 0.0_f64, 0_usize);
     for k in 0..episodes {
         battle.reset(seed.wrapping_add(k as u64));
         loop {
-            policy.act(&battle, &mut actions);
+            policy.act(battle, &mut actions);
             let s = battle.step(&actions)?;
             ret += f64::from(s.reward);
             if s.terminated || s.truncated {
