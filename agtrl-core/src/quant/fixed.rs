@@ -115,10 +115,14 @@ pub fn i64_to_f32(x: i64) -> f32 {
 pub fn round_to_i32(v: f32) -> i32 {
     #[cfg(not(agtrl_soft_float))]
     {
-        let v = v.clamp(-65536.0, 65536.0);
+        // t = trunc(v) (saturating, NaN → 0); below 2^24 the fraction f = v − t is exact and
+        // in (−1, 1), so trunc(2f) is the rounding correction: ±1 iff |f| >= 0.5 (doubling
+        // is exact). Beyond 2^24, v is an integer (f = 0) or the clamp decides anyway: with
+        // |v| > 65536, t and t + correction lie beyond ±65536 on v's side. The clamp after the
+        // conversion replaces the two float compares before it.
         let t = v as i32;
         let f = v - t as f32;
-        t + i32::from(f >= 0.5) - i32::from(f <= -0.5)
+        t.saturating_add((f + f) as i32).clamp(-65536, 65536)
     }
     // Soft float (no FPU): `roundf` is integer code, cheaper than three float calls.
     #[cfg(agtrl_soft_float)]
