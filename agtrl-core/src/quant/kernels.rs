@@ -369,6 +369,18 @@ impl Requant {
         ((p >> 32) as i32) >> (self.right - 1)
     }
 
+    /// `(multiplier, 2^(right-1), right - 1)` when this is a plain right shift (the form the
+    /// `asm!` store loop takes, [`super::dsp::requant_store_i16`]); `None` otherwise.
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    #[inline(always)]
+    pub(crate) fn right_shift(self) -> Option<(i32, i32, u32)> {
+        (self.multiplier != i32::MIN && self.right > 0).then_some((
+            self.multiplier,
+            self.half,
+            self.right - 1,
+        ))
+    }
+
     /// Exactly `multiply_by_quantized_multiplier(acc, multiplier, shift)`.
     #[inline(always)]
     pub(crate) fn apply(self, acc: i32) -> i32 {

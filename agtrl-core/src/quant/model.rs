@@ -1110,7 +1110,12 @@ impl<'a> QModel<'a> {
                                 |j| {
                                     // |codes| <= 2^16 after the zero points: int64.
                                     let kj = window(k, j * h + off, dh);
-                                    let acc = if zp0 {
+                                    let acc = if let (true, Ok(a), Ok(b)) =
+                                        (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
+                                    {
+                                        // The paper's head size: four SMLALD, unrolled.
+                                        dot_i16_i64(a, b)
+                                    } else if zp0 {
                                         dot_i16_i64(qi, kj)
                                     } else {
                                         let mut acc = 0i64;
@@ -1134,11 +1139,9 @@ impl<'a> QModel<'a> {
                                 let n = (dh - t0).min(PV_LANES);
                                 let mut acc = [0i32; PV_LANES];
                                 let at = (h, off + t0, n);
-                                pv_accumulate(&probs, rows, v, at, a_v.zero_point, &mut acc);
-                                for (t, a) in acc.iter().enumerate().take(n) {
-                                    let y = ctx_rq.apply(*a);
-                                    set(ctx, i * h + off + t0 + t, store(y, a_ctx, false));
-                                }
+                                pv_accumulate(&probs, mask, v, at, a_v.zero_point, &mut acc);
+                                let at = i * h + off + t0;
+                                store_ctx(&acc[..n], ctx_rq, a_ctx, ctx.get_mut(at..at + n));
                             }
                         }
                     }
@@ -1292,7 +1295,65 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
     y.saturating_add(a.zero_point).clamp(lo, a.qmax()) as i16
 }
 
-/// `acc[t] += Σ_j p_j·(v[j·h + base + t] − zp)` for `t < n` over the keys `j < rows` with
+/// The set bits of a 64-bit mask in ascending order (the keys a query may attend to): the
+/// low word first, each bit found with one count-trailing-zeros, so blocked keys cost nothing.
+struct MaskBits {
+    lo: u32,
+    hi: u32,
+}
+
+impl MaskBits {
+    #[inline(always)]
+    fn new(mask: u64) -> Self {
+        Self {
+            lo: mask as u32,
+            hi: (mask >> 32) as u32,
+        }
+    }
+}
+
+impl Iterator for MaskBits {
+    type Item = usize;
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        if self.lo != 0 {
+            let j = self.lo.trailing_zeros();
+            self.lo &= self.lo - 1;
+            Some(j as usize)
+        } else if self.hi != 0 {
+            let j = self.hi.trailing_zeros();
+            self.hi &= self.hi - 1;
+            Some(32 + j as usize)
+        } else {
+            None
+        }
+    }
+}
+
+/// The context outputs `acc` of one head requantized (`rq`) and stored as codes of point `a`
+/// into `out` (`None`: out of range, dropped). Armv7E-M, 16-bit point with zero point 0 and a
+/// right shift: the `asm!` store loop ([`super::dsp::requant_store_i16`], the same bits);
+/// else one output at a time.
+#[inline(always)]
+fn store_ctx(acc: &[i32], rq: Requant, a: ActQuant, out: Option<&mut [i16]>) {
+    let Some(out) = out else {
+        return;
+    };
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    if let Some(p) = rq.right_shift()
+        && a.zero_point == 0
+        && a.qmin() == -32768
+        && a.qmax() == 32767
+    {
+        super::dsp::requant_store_i16(acc, p, super::dsp::Clamp16::Full, out, 1);
+        return;
+    }
+    for (slot, v) in out.iter_mut().zip(acc) {
+        *slot = store(rq.apply(*v), a, false);
+    }
+}
+
+/// `acc[t] += Σ_j p_j·(v[j·h + base + t] − zp)` for `t < n` over the keys `j` of `mask` with
 /// `p_j ≠ 0`, wrapping (the caller bounds the sum below 2^31).
 ///
 /// On Armv7E-M, for a 16-bit value point (zero point 0) and [`PV_LANES`] outputs, a key whose
@@ -1303,7 +1364,7 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
 #[inline(always)]
 fn pv_accumulate(
     probs: &[i32; MAX_ROWS],
-    rows: usize,
+    mask: u64,
     v: &[i16],
     (h, base, n): (usize, usize, usize),
     zp: i32,
@@ -1311,7 +1372,10 @@ fn pv_accumulate(
 ) {
     #[cfg(agtrl_dsp)]
     let pairs = n == PV_LANES && zp == 0;
-    for (j, p) in probs.iter().enumerate().take(rows) {
+    for j in MaskBits::new(mask) {
+        let Some(p) = probs.get(j) else {
+            break;
+        };
         if *p == 0 {
             continue;
         }
@@ -1361,23 +1425,20 @@ fn attention_probs(
     if n == 0 {
         return;
     }
-    // The mask is walked by shifting it one key at a time (a 64-bit shift by a variable `j`
-    // costs several instructions on a 32-bit core); keys in ascending order, as before.
+    // Only the allowed keys are visited (their bits, in ascending order, as before).
+    let mask = mask & row_mask(rows);
     if uniform {
         let p = (PROB_ONE + (n as i32) / 2) / n as i32;
-        let mut m = mask;
-        for pj in probs.iter_mut().take(rows) {
-            if m & 1 == 1 {
+        for j in MaskBits::new(mask) {
+            if let Some(pj) = probs.get_mut(j) {
                 *pj = p;
             }
-            m >>= 1;
         }
         return;
     }
     let mut max = f32::NEG_INFINITY;
-    let mut m = mask;
-    for (j, zj) in z.iter_mut().enumerate().take(rows) {
-        if m & 1 == 1 {
+    for j in MaskBits::new(mask) {
+        if let Some(zj) = z.get_mut(j) {
             *zj = score(j);
             // `f32::max` without the libm call: the same result for every non-NaN score, and a
             // NaN score leaves `max` alone in both.
@@ -1385,25 +1446,20 @@ fn attention_probs(
                 max = *zj;
             }
         }
-        m >>= 1;
     }
     probe(Phase::Softmax);
     let mut sum = 0f32;
-    let mut m = mask;
-    for zj in z.iter_mut().take(rows) {
-        if m & 1 == 1 {
+    for j in MaskBits::new(mask) {
+        if let Some(zj) = z.get_mut(j) {
             *zj = libm::expf(*zj - max);
             sum += *zj;
         }
-        m >>= 1;
     }
-    let mut m = mask;
-    for (pj, zj) in probs.iter_mut().zip(z.iter()).take(rows) {
-        if m & 1 == 1 {
+    for j in MaskBits::new(mask) {
+        if let (Some(pj), Some(zj)) = (probs.get_mut(j), z.get(j)) {
             // In [0, 2^15]: `round_to_i32` is `roundf` there.
             *pj = round_to_i32(zj / sum * PROB_ONE as f32);
         }
-        m >>= 1;
     }
     probe(Phase::Attention);
 }
