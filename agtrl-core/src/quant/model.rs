@@ -1141,7 +1141,8 @@ impl<'a> QModel<'a> {
                                 let at = (h, off + t0, n);
                                 pv_accumulate(&probs, mask, v, at, a_v.zero_point, &mut acc);
                                 let at = i * h + off + t0;
-                                store_ctx(&acc[..n], ctx_rq, a_ctx, ctx.get_mut(at..at + n));
+                                let acc = acc.get(..n).unwrap_or(&[]);
+                                store_ctx(acc, ctx_rq, a_ctx, ctx.get_mut(at..at + n));
                             }
                         }
                     }
