@@ -357,6 +357,55 @@ pub fn dot_rows8_layer<const K4: usize>(
     }
 }
 
+/// One row of `4·K4` int16 activations through `n = w.len()` output channels, each
+/// requantized (`rq[c]` a right shift, as in [`dot_rows8_layer`]), clamped and stored at
+/// `out[c]`: the last layer's single rows. The row is first repacked as `(x0, x2), (x1, x3)`
+/// pairs so that each weight word needs only `SXTB16` ×2 (no `PKH`): 6 instructions per 4
+/// MACs. `false` (nothing written) when the `asm!` block does not apply (as for
+/// [`dot_rows8_layer`]).
+#[inline(always)]
+pub fn dot_row1_layer<const K4: usize>(
+    x: &[[i16; 4]; K4],
+    w: &[[[u8; 4]; K4]],
+    bias: &[i32],
+    rq: &[[i32; 2]],
+    clamp: Clamp16,
+    out: &mut [i16],
+) -> bool {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let n = w.len();
+        let fits = n >= 1 && bias.len() >= n && rq.len() >= n && out.len() >= n;
+        let aligned = (rq.as_ptr() as usize).is_multiple_of(4);
+        let shifts_ok = rq
+            .iter()
+            .take(n)
+            .all(|[m, s]| *m != i32::MIN && (-31..=-1).contains(s));
+        if !(fits && aligned && shifts_ok && (K4 == 8 || K4 == 16)) {
+            return false;
+        }
+        let mut pairs = [[0u32; 2]; K4];
+        for (p, c) in pairs.iter_mut().zip(x) {
+            let [a, b, d, e] = c.map(|v| u32::from(v as u16));
+            *p = [a | d << 16, b | e << 16];
+        }
+        let state = [
+            pairs.as_ptr() as u32,
+            w.as_ptr() as u32,
+            bias.as_ptr() as u32,
+            rq.as_ptr() as u32,
+            out.as_mut_ptr() as u32,
+            n as u32,
+        ];
+        asm_rows::dot_row1_layer::<K4>(&state, clamp)
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let _ = (x, w, bias, rq, clamp, out);
+        false
+    }
+}
+
 /// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 mod asm_rows {
@@ -590,6 +639,63 @@ mod asm_rows {
             }
         }};
     }
+    /// One row through `n` channels (see [`super::dot_row1_layer`]): r0 the row's
+    /// activations as `(x0, x2), (x1, x3)` pairs, r1 the weight rows, r10 biases, r11
+    /// `(multiplier, shift)` pairs, r12 the outputs (consecutive), lr the channel count.
+    #[rustfmt::skip]
+    macro_rules! row1_step {
+        ($s:literal) => {
+            concat!(
+                "ldrd r2, r3, [r0, #(8*", $s, ")]\n",
+                "ldr r4, [r1, #(4*", $s, ")]\n",
+                "sxtb16 r5, r4\n",
+                "sxtb16 r4, r4, ror #8\n",
+                "smlad r8, r2, r5, r8\n",
+                "smlad r8, r3, r4, r8\n",
+            )
+        };
+    }
+    macro_rules! row1 {
+        ($state:ident, $wstep:literal, [$($s:literal)*], $sat:literal) => {{
+            let [xp, wp, bp, rqp, op, n] = *$state;
+            // SAFETY: see `dot_row1_layer`.
+            unsafe {
+                core::arch::asm!(
+                    "3:",
+                    "ldr r8, [r10], #4",
+                    $( row1_step!($s), )*
+                    concat!("add r1, r1, #", $wstep),
+                    "ldrd r2, r3, [r11], #8",
+                    "mvn r3, r3",
+                    "mov r4, #1",
+                    "lsl r4, r4, r3",
+                    "smull r8, r5, r8, r2",
+                    "adds r8, r8, #0x40000000",
+                    "adc r5, r5, #0",
+                    "add r2, r4, r5, asr #31",
+                    "adds r8, r8, r2, lsl #31",
+                    "adc r5, r5, r2, asr #1",
+                    "asr r5, r5, r3",
+                    $sat,
+                    "strh r5, [r12], #2",
+                    "subs lr, lr, #1",
+                    "bne 3b",
+                    in("r0") xp,
+                    inout("r1") wp => _,
+                    out("r2") _,
+                    out("r3") _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    inout("r10") bp => _,
+                    inout("r11") rqp => _,
+                    inout("r12") op => _,
+                    inout("lr") n => _,
+                    options(nostack),
+                );
+            }
+        }};
+    }
     /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
     /// pointer waits in lr.
     macro_rules! tile4 {
@@ -740,6 +846,33 @@ mod asm_rows {
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
             (16, Relu) => layer8!(state, 128, 64,
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
+            _ => return false,
+        }
+        true
+    }
+
+    /// The channel loop of [`super::dot_row1_layer`] over `state` =
+    /// `[x pairs, wp, bias, rq, out, n]`.
+    ///
+    /// # Safety argument
+    /// The caller ([`super::dot_row1_layer`]) built `state` from live borrows and checked:
+    /// `n >= 1`; `w`, `bias`, `rq` hold at least `n` rows / values / pairs and `rq` is 4-byte
+    /// aligned (`LDRD`); the pair buffer is an aligned local of `K4` pairs; `out` holds at
+    /// least `n` codes. Channel `c` reads pair `s < K4` at `8s` (the buffer), weight word `s`
+    /// of row `c` (`wp + c·4K4 + 4s`, inside `w`), `bias[c]` and `rq[c]` (post-incremented
+    /// loads), and writes `out[c]` (post-incremented `STRH`, 2-byte aligned as `&mut [i16]`
+    /// is). The counter reaches 0 after exactly `n` channels. Registers: all declared; no
+    /// stack; the flags and the Q flag are clobbered.
+    #[inline(always)]
+    pub(super) fn dot_row1_layer<const K4: usize>(state: &[u32; 6], clamp: super::Clamp16) -> bool {
+        use super::Clamp16::{Full, Relu};
+        match (K4, clamp) {
+            (8, Full) => row1!(state, 32, [0 1 2 3 4 5 6 7], "ssat r5, #16, r5"),
+            (8, Relu) => row1!(state, 32, [0 1 2 3 4 5 6 7], "usat r5, #15, r5"),
+            (16, Full) => row1!(state, 64,
+                [0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
+            (16, Relu) => row1!(state, 64,
+                [0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
             _ => return false,
         }
         true

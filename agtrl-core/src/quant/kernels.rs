@@ -20,7 +20,8 @@ use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 use super::dsp::{
-    Clamp16, dot_rows_i16_i8, dot_rows8_layer, dot_rows8_requant_store, requant_store_i16,
+    Clamp16, dot_row1_layer, dot_rows_i16_i8, dot_rows8_layer, dot_rows8_requant_store,
+    requant_store_i16,
 };
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
@@ -648,8 +649,14 @@ impl LinearQ<'_> {
         let (wrows, _) = ws.as_chunks::<K4>();
         let c0 = channels.start;
         if xrows.len() < 4 {
-            // No 4-row tile (the last layer's single row): one dot product and one
-            // requantization per output, without the block machinery.
+            // No 4-row tile (the last layer's single row). Armv7E-M: each row through every
+            // channel in one `asm!` block (if it declines, the loop below recomputes every
+            // row: the same values).
+            #[cfg(all(target_arch = "arm", agtrl_dsp))]
+            if self.requant_rows_dsp(xrows, wrows, channels.clone(), out) {
+                return;
+            }
+            // One dot product and one requantization per output, without the block machinery.
             for c in channels {
                 let Some(w) = wrows.get(c) else {
                     return;
@@ -690,6 +697,7 @@ impl LinearQ<'_> {
     /// ([`requant_store_i16`]). A channel whose requantization is not a plain right shift
     /// (`shift` outside `-31..=-1` or multiplier `i32::MIN`) takes the general block path.
     #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    #[inline(always)]
     fn requant_fixed_dsp<const K4: usize>(
         &self,
         xrows: &[[[i16; 4]; K4]],
@@ -761,6 +769,37 @@ impl LinearQ<'_> {
                 start += blk.len() * stride;
             }
         }
+    }
+
+    /// Armv7E-M, [`LinearQ::requant_fixed`] for fewer than 4 rows: each row through every
+    /// channel in one `asm!` block ([`dot_row1_layer`]); `false` when that does not apply (the
+    /// caller's loop then recomputes every row: the same values). Not inlined (its pair
+    /// buffer stays out of the caller's frame: a smaller peak stack).
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    #[inline(never)]
+    fn requant_rows_dsp<const K4: usize>(
+        &self,
+        xrows: &[[[i16; 4]; K4]],
+        wrows: &[[[u8; 4]; K4]],
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+    ) -> bool {
+        let (Some(clamp), Some(ws), Some(bs), Some(rs)) = (
+            clamp16((out.zero_point, out.lo, out.hi)),
+            wrows.get(channels.clone()),
+            self.bias.as_i32s().and_then(|b| b.get(channels.clone())),
+            self.requant
+                .as_i32s()
+                .map(|r| r.as_chunks::<2>().0)
+                .and_then(|r| r.get(channels.clone())),
+        ) else {
+            return false;
+        };
+        let stride = out.stride.max(1);
+        xrows.iter().enumerate().all(|(r, x)| {
+            let buf = out.buf.get_mut(r * stride..).unwrap_or(&mut []);
+            dot_row1_layer(x, ws, bs, rs, clamp, buf)
+        })
     }
 
     /// The fast path of [`LinearQ::requant_i16`] for any `in_features = 4·k4`.

@@ -314,6 +314,16 @@ fn dsp_selftest() -> bool {
         layer_runs,
         layer_bad
     );
+    let (row1_runs, row1_bad) = {
+        let (a, b) = row1_selftest::<8>(&mut rng);
+        let (c, d) = row1_selftest::<16>(&mut rng);
+        (a + c, b + d)
+    };
+    hprintln!(
+        "AGTRL dsp-selftest kernel=dot_row1_layer asm-runs={} mismatches={}",
+        row1_runs,
+        row1_bad
+    );
     let store_bad = requant_store_selftest(&mut rng);
     hprintln!(
         "AGTRL dsp-selftest kernel=requant_store_i16 trials={} mismatches={}",
@@ -324,10 +334,12 @@ fn dsp_selftest() -> bool {
         && tile_bad == 0
         && fused_bad == 0
         && layer_bad == 0
+        && row1_bad == 0
         && store_bad == 0
         && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
         && fused_runs == fused.len() as u32 * FUSED_TRIALS
         && layer_runs == 2 * LAYER_TRIALS
+        && row1_runs == 2 * LAYER_TRIALS
 }
 
 /// Random tiles per shape in [`fused_selftest`].
@@ -466,6 +478,67 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         bad += u32::from(got != before);
     }
     let _ = (t.w, t.spare);
+    (runs, bad)
+}
+
+/// `dot_row1_layer` (one row through every channel in one `asm!` block) against the
+/// portable dot product and store per channel, on 1..=12 random channels, shifts -31..=-1 and
+/// both clamps; then with one left shift, which it must decline. Returns (asm runs,
+/// mismatches).
+fn row1_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) {
+    use agtrl_core::quant::dsp::{
+        Clamp16, dot_row1_layer, dot_rows_i16_i8_portable, requant_store_i16_portable,
+    };
+    let mut x = [[[0i16; 4]; K4]; 1];
+    let mut p = LayerParams::<K4> {
+        w: [[[0; 4]; K4]; LAYER_CHANNELS],
+        bias: [0; LAYER_CHANNELS],
+        rq: [[0; 2]; LAYER_CHANNELS],
+    };
+    let (mut runs, mut bad) = (0u32, 0u32);
+    for trial in 0..LAYER_TRIALS {
+        for v in x.iter_mut().flatten().flatten() {
+            *v = if trial % 5 == 0 {
+                i16::MIN
+            } else {
+                rng.next_u32() as i16
+            };
+        }
+        for v in p.w.iter_mut().flatten().flatten() {
+            *v = rng.next_u32() as u8;
+        }
+        for (b, rq) in p.bias.iter_mut().zip(p.rq.iter_mut()) {
+            *b = rng.next_u32() as i32 >> (rng.next_u32() % 8);
+            *rq = [
+                (1 << 30) | (rng.next_u32() as i32 & 0x3FFF_FFFF),
+                -1 - (rng.next_u32() % 31) as i32,
+            ];
+        }
+        let n = 1 + (rng.next_u32() as usize % LAYER_CHANNELS);
+        let clamp = if trial % 2 == 0 {
+            Clamp16::Full
+        } else {
+            Clamp16::Relu
+        };
+        let mut got = [0x1357i16; LAYER_CHANNELS + 1];
+        let mut want = got;
+        let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        if dot_row1_layer(&x[0], w, b, rq, clamp, &mut got[..n]) {
+            runs += 1;
+        }
+        for c in 0..n {
+            let acc = dot_rows_i16_i8_portable(&x, &p.w[c], p.bias[c]);
+            let right = p.rq[c][1].unsigned_abs();
+            let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
+            requant_store_i16_portable(&acc, q, clamp, &mut want[c..=c], 1);
+        }
+        bad += u32::from(got != want);
+        p.rq[n - 1][1] = 0;
+        let before = got;
+        let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        bad += u32::from(dot_row1_layer(&x[0], w, b, rq, clamp, &mut got[..n]));
+        bad += u32::from(got != before);
+    }
     (runs, bad)
 }
 
