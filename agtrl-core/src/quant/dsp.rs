@@ -121,6 +121,11 @@ pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
     }
 }
 
+/// `true` where the memory-reading `asm!` kernels are compiled in (Armv7E-M): there
+/// [`dot_rows_i16_i8_asm`], [`dot_rows8_requant_store`], [`dot_rows8_layer`] and
+/// [`dot_row1_layer`] run (on aligned inputs), elsewhere they always decline.
+pub const MEMORY_KERNELS: bool = cfg!(all(target_arch = "arm", agtrl_dsp));
+
 /// The int8 weight word `w` of channel `c` split into natural-order int16 pairs
 /// `(w0, w1)`, `(w2, w3)` as the memory kernels below do it (`SXTB16` ×2, `PKHBT`, `PKHTB`).
 #[inline(always)]

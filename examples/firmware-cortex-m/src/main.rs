@@ -262,6 +262,9 @@ fn run_set<const R: usize>(
 
 /// The DSP wrappers of `agtrl_core::quant::dsp` (inline `SXTB16` / `SMLAD` / `SMLALD` on this target)
 /// against their portable definitions on 100 000 pseudo-random inputs; prints one line.
+/// Never inlined: its test buffers (several KiB) live in its own frame, popped before the
+/// policy steps, so the whole-run stack measurement does not count them.
+#[inline(never)]
 fn dsp_selftest() -> bool {
     use agtrl_core::quant::dsp::{
         smlad, smlad_portable, smlald, smlald_portable, sxtb16, sxtb16_portable, sxtb16_ror8,
@@ -330,16 +333,18 @@ fn dsp_selftest() -> bool {
         STORE_TRIALS,
         store_bad
     );
+    // Where the memory kernels are not compiled in (thumbv6m) they must decline every call.
+    let on = u32::from(agtrl_core::quant::dsp::MEMORY_KERNELS);
     bad == 0
         && tile_bad == 0
         && fused_bad == 0
         && layer_bad == 0
         && row1_bad == 0
         && store_bad == 0
-        && runs == tiles.len() as u32 * DOT_ROWS_TRIALS
-        && fused_runs == fused.len() as u32 * FUSED_TRIALS
-        && layer_runs == 2 * LAYER_TRIALS
-        && row1_runs == 2 * LAYER_TRIALS
+        && runs == on * tiles.len() as u32 * DOT_ROWS_TRIALS
+        && fused_runs == on * fused.len() as u32 * FUSED_TRIALS
+        && layer_runs == on * 2 * LAYER_TRIALS
+        && row1_runs == on * 2 * LAYER_TRIALS
 }
 
 /// Random tiles per shape in [`fused_selftest`].
@@ -381,12 +386,13 @@ fn fused_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         let len = 7 * stride + 1;
         got.fill(0x1234);
         want.fill(0x1234);
-        if dot_rows8_requant_store(&t.x, &t.w, bias, rq, clamp, &mut got[..len], stride) {
-            runs += 1;
-        }
+        let ran = dot_rows8_requant_store(&t.x, &t.w, bias, rq, clamp, &mut got[..len], stride);
         let acc = dot_rows_i16_i8_portable(&t.x, &t.w, bias);
         requant_store_i16_portable(&acc, rq, clamp, &mut want[..len], stride);
-        bad += u32::from(got != want);
+        if ran {
+            runs += 1;
+            bad += u32::from(got != want);
+        }
     }
     let _ = t.spare;
     (runs, bad)
@@ -452,16 +458,15 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         got.fill(0x2468);
         want.fill(0x2468);
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
-        if dot_rows8_layer(&t.x, w, b, rq, clamp, &mut got[..len], stride) {
-            runs += 1;
-        }
+        let ran = dot_rows8_layer(&t.x, w, b, rq, clamp, &mut got[..len], stride);
+        runs += u32::from(ran);
         for c in 0..n {
             let acc = dot_rows_i16_i8_portable(&t.x, &p.w[c], p.bias[c]);
             let right = p.rq[c][1].unsigned_abs();
             let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
             requant_store_i16_portable(&acc, q, clamp, &mut want[c..len], stride);
         }
-        bad += u32::from(got != want);
+        bad += u32::from(ran && got != want);
         // A channel with a left shift: the kernel must not run (and write nothing).
         p.rq[n - 1][1] = 0;
         let before = got;
@@ -523,16 +528,15 @@ fn row1_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) 
         let mut got = [0x1357i16; LAYER_CHANNELS + 1];
         let mut want = got;
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
-        if dot_row1_layer(&x[0], w, b, rq, clamp, &mut got[..n]) {
-            runs += 1;
-        }
+        let ran = dot_row1_layer(&x[0], w, b, rq, clamp, &mut got[..n]);
+        runs += u32::from(ran);
         for c in 0..n {
             let acc = dot_rows_i16_i8_portable(&x, &p.w[c], p.bias[c]);
             let right = p.rq[c][1].unsigned_abs();
             let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
             requant_store_i16_portable(&acc, q, clamp, &mut want[c..=c], 1);
         }
-        bad += u32::from(got != want);
+        bad += u32::from(ran && got != want);
         p.rq[n - 1][1] = 0;
         let before = got;
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
@@ -631,8 +635,8 @@ fn dot_rows_selftest<const N: usize, const K4: usize>(
         let mut got = [0i32; N];
         if dot_rows_i16_i8_asm(&t.x, &t.w, bias, &mut got) {
             runs += 1;
+            bad += u32::from(got != want);
         }
-        bad += u32::from(got != want);
     }
     // A view one i16 into the buffer is misaligned: the asm must decline and the wrapper
     // must still give the portable result.
