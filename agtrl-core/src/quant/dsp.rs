@@ -122,8 +122,9 @@ pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
 }
 
 /// `true` where the memory-reading `asm!` kernels are compiled in (Armv7E-M): there
-/// [`dot_rows_i16_i8_asm`], [`dot_rows8_requant_store`], [`dot_rows8_layer`] and
-/// [`dot_row1_layer`] run (on aligned inputs), elsewhere they always decline.
+/// [`dot_rows_i16_i8_asm`], [`dot_rows8_requant_store`], [`dot_rows8_layer`],
+/// [`dot_rows4_layer`] and [`dot_row1_layer`] run (on aligned inputs), elsewhere they always
+/// decline.
 pub const MEMORY_KERNELS: bool = cfg!(all(target_arch = "arm", agtrl_dsp));
 
 /// The int8 weight word `w` of channel `c` split into natural-order int16 pairs
@@ -354,6 +355,56 @@ pub fn dot_rows8_layer<const K4: usize>(
             n as u32,
         ];
         asm_rows::dot_rows8_layer::<K4>(&mut state, clamp)
+    }
+    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
+    {
+        let _ = (x, w, bias, rq, clamp, out, stride);
+        false
+    }
+}
+
+/// [`dot_rows8_layer`] for a quad of rows (row `r < 4` of channel `c` at `out[c + r·stride]`):
+/// the FFN's four-row calls.
+#[inline(always)]
+pub fn dot_rows4_layer<const K4: usize>(
+    x: &[[[i16; 4]; K4]; 4],
+    w: &[[[u8; 4]; K4]],
+    bias: &[i32],
+    rq: &[[i32; 2]],
+    clamp: Clamp16,
+    out: &mut [i16],
+    stride: usize,
+) -> bool {
+    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    {
+        let n = w.len();
+        let aligned = (x.as_ptr() as usize
+            | w.as_ptr() as usize
+            | bias.as_ptr() as usize
+            | rq.as_ptr() as usize)
+            .is_multiple_of(4);
+        let fits = n >= 1
+            && bias.len() >= n
+            && rq.len() >= n
+            && stride <= usize::MAX / 16
+            && (n - 1) + 3 * stride < out.len();
+        let shifts_ok = rq
+            .iter()
+            .take(n)
+            .all(|[m, s]| *m != i32::MIN && (-31..=-1).contains(s));
+        if !(aligned && fits && shifts_ok) {
+            return false;
+        }
+        let mut state = [
+            x.as_ptr() as u32,
+            w.as_ptr() as u32,
+            bias.as_ptr() as u32,
+            rq.as_ptr() as u32,
+            out.as_mut_ptr() as u32,
+            (2 * stride) as u32,
+            n as u32,
+        ];
+        asm_rows::dot_rows4_layer::<K4>(&mut state, clamp)
     }
     #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
     {
@@ -701,6 +752,59 @@ mod asm_rows {
             }
         }};
     }
+    /// [`layer8!`] for four rows (accumulators r8, r10, r11, r12; no r6 / r7 / r9): the same
+    /// state block, the same per-channel steps.
+    macro_rules! layer4 {
+        ($state:ident, $rs:literal, $wstep:literal, [$($s:literal)*], $sat:literal) => {{
+            // SAFETY: see `dot_rows4_layer`.
+            unsafe {
+                core::arch::asm!(
+                    "push {{r2, r3}}",
+                    "3:",
+                    "ldr r5, [sp]",
+                    "ldm r5, {{r0, r1, r2}}",
+                    "ldr r12, [r2]",
+                    step4!(first, $rs),
+                    $( step4!($s, $rs), )*
+                    "ldr r5, [sp]",
+                    "ldr r3, [r5, #12]",
+                    "ldrd r0, r2, [r3]",
+                    "mvn r2, r2",
+                    "mov r1, #1",
+                    "lsl r1, r1, r2",
+                    "ldr r3, [r5, #16]",
+                    "ldr r4, [r5, #20]",
+                    requant_one!("r8", $sat),
+                    requant_one!("r10", $sat),
+                    requant_one!("r11", $sat),
+                    requant_one!("r12", $sat),
+                    "ldr r5, [sp]",
+                    "ldm r5, {{r0, r1, r2, r3, r4}}",
+                    concat!("add r1, r1, #", $wstep),
+                    "add r2, r2, #4",
+                    "add r3, r3, #8",
+                    "add r4, r4, #2",
+                    "stm r5, {{r0, r1, r2, r3, r4}}",
+                    "ldr r0, [r5, #24]",
+                    "subs r0, r0, #1",
+                    "str r0, [r5, #24]",
+                    "bne 3b",
+                    "pop {{r2, r3}}",
+                    inout("r2") $state.as_mut_ptr() => _,
+                    out("r0") _,
+                    out("r1") _,
+                    out("r3") _,
+                    out("r4") _,
+                    out("r5") _,
+                    out("r8") _,
+                    out("r10") _,
+                    out("r11") _,
+                    out("r12") _,
+                    out("lr") _,
+                );
+            }
+        }};
+    }
     /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
     /// pointer waits in lr.
     macro_rules! tile4 {
@@ -850,6 +954,27 @@ mod asm_rows {
             (16, Full) => layer8!(state, 128, 64,
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
             (16, Relu) => layer8!(state, 128, 64,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
+            _ => return false,
+        }
+        true
+    }
+
+    /// [`dot_rows8_layer`] for one quad of rows (see [`super::dot_rows4_layer`]); the same
+    /// safety argument with 4 rows (`out` writes `out[c + r·stride]`, `r < 4`, checked by the
+    /// caller as `(n − 1) + 3·stride < out.len()`), r2 and r3 pushed and popped.
+    #[inline(always)]
+    pub(super) fn dot_rows4_layer<const K4: usize>(
+        state: &mut [u32; 7],
+        clamp: super::Clamp16,
+    ) -> bool {
+        use super::Clamp16::{Full, Relu};
+        match (K4, clamp) {
+            (8, Full) => layer4!(state, 64, 32, [1 2 3 4 5 6 7], "ssat r5, #16, r5"),
+            (8, Relu) => layer4!(state, 64, 32, [1 2 3 4 5 6 7], "usat r5, #15, r5"),
+            (16, Full) => layer4!(state, 128, 64,
+                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
+            (16, Relu) => layer4!(state, 128, 64,
                 [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
             _ => return false,
         }

@@ -20,8 +20,8 @@ use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 use super::dsp::{
-    Clamp16, dot_row1_layer, dot_rows_i16_i8, dot_rows8_layer, dot_rows8_requant_store,
-    requant_store_i16,
+    Clamp16, dot_row1_layer, dot_rows_i16_i8, dot_rows4_layer, dot_rows8_layer,
+    dot_rows8_requant_store, requant_store_i16,
 };
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
@@ -638,6 +638,7 @@ impl LinearQ<'_> {
     /// The fast path of [`LinearQ::requant_i16`] for `in_features = 4·K4`: per channel, blocks
     /// of [`BLOCK`] rows are accumulated (4-row tiles, then single rows) and then requantized
     /// and stored by [`store_column`].
+    #[inline(always)]
     fn requant_fixed<const K4: usize>(
         &self,
         xs: &[[i16; 4]],
@@ -724,6 +725,14 @@ impl LinearQ<'_> {
                     break;
                 }
                 skip += 8;
+            }
+            // Then one quad (the FFN's four-row calls, an odd half-octet).
+            let quad = xrows.get(skip..).and_then(|r| r.first_chunk::<4>());
+            if let Some(x) = quad.filter(|_| skip.is_multiple_of(8)) {
+                let buf = out.buf.get_mut(skip * stride..).unwrap_or(&mut []);
+                if dot_rows4_layer(x, ws, bs, rs, clamp, buf, stride) {
+                    skip += 4;
+                }
             }
         }
         let xrows = xrows.get(skip..).unwrap_or(&[]);

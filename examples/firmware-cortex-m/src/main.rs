@@ -313,7 +313,7 @@ fn dsp_selftest() -> bool {
         (a + c, b + d)
     };
     hprintln!(
-        "AGTRL dsp-selftest kernel=dot_rows8_layer asm-runs={} mismatches={}",
+        "AGTRL dsp-selftest kernel=dot_rows8_layer,dot_rows4_layer asm-runs={} mismatches={}",
         layer_runs,
         layer_bad
     );
@@ -412,13 +412,15 @@ struct LayerParams<const K4: usize> {
     rq: [[i32; 2]; LAYER_CHANNELS],
 }
 
-/// `dot_rows8_layer` (the whole channel loop of one octet of rows in one `asm!` block)
-/// against the portable tile and store per channel, on 1..=12 random channels with shifts
+/// `dot_rows8_layer` (the whole channel loop of one octet of rows in one `asm!` block) and
+/// `dot_rows4_layer` (the same for its first four rows) against the portable tile and store
+/// per channel, on 1..=12 random channels with shifts
 /// -31..=-1, both clamps and strides `n..=n+40`; then the same call with one channel's shift
 /// made non-negative, which the kernel must decline. Returns (asm runs, mismatches).
 fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) {
     use agtrl_core::quant::dsp::{
-        Clamp16, dot_rows_i16_i8_portable, dot_rows8_layer, requant_store_i16_portable,
+        Clamp16, dot_rows_i16_i8_portable, dot_rows4_layer, dot_rows8_layer,
+        requant_store_i16_portable,
     };
     let mut t = Tile::<8, K4> {
         x: [[[0; 4]; K4]; 8],
@@ -430,7 +432,7 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         bias: [0; LAYER_CHANNELS],
         rq: [[0; 2]; LAYER_CHANNELS],
     };
-    let (mut runs, mut bad) = (0u32, 0u32);
+    let (mut runs, mut runs4, mut bad) = (0u32, 0u32, 0u32);
     let mut got = [0i16; 8 * (LAYER_CHANNELS + 40)];
     let mut want = [0i16; 8 * (LAYER_CHANNELS + 40)];
     for trial in 0..LAYER_TRIALS {
@@ -467,6 +469,21 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
             requant_store_i16_portable(&acc, q, clamp, &mut want[c..len], stride);
         }
         bad += u32::from(ran && got != want);
+        // The quad kernel on the first four rows, same channels.
+        if let Some(x4) = t.x.first_chunk::<4>() {
+            let len4 = (n - 1) + 3 * stride + 1;
+            got.fill(0x2468);
+            want.fill(0x2468);
+            let ran4 = dot_rows4_layer(x4, w, b, rq, clamp, &mut got[..len4], stride);
+            runs4 += u32::from(ran4);
+            for c in 0..n {
+                let acc = dot_rows_i16_i8_portable(x4, &p.w[c], p.bias[c]);
+                let right = p.rq[c][1].unsigned_abs();
+                let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
+                requant_store_i16_portable(&acc, q, clamp, &mut want[c..len4], stride);
+            }
+            bad += u32::from(ran4 != ran || (ran4 && got != want));
+        }
         // A channel with a left shift: the kernel must not run (and write nothing).
         p.rq[n - 1][1] = 0;
         let before = got;
@@ -483,7 +500,7 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         bad += u32::from(got != before);
     }
     let _ = (t.w, t.spare);
-    (runs, bad)
+    (runs.min(runs4), bad + runs.abs_diff(runs4))
 }
 
 /// `dot_row1_layer` (one row through every channel in one `asm!` block) against the
