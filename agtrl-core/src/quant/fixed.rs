@@ -133,6 +133,18 @@ pub fn round_to_i32(v: f32) -> i32 {
     }
 }
 
+/// [`round_to_i32`] without its final clamp to `±65536` (FPU targets): the saturating
+/// `trunc(v) + trunc(2·fraction)`, which equals `round_to_i32(v)` whenever that lies inside
+/// `±65536` and lies beyond `±65536` on the same side otherwise. For callers that clamp to a
+/// narrower range anyway ([`super::ActQuant::quantize`]).
+#[cfg(not(agtrl_soft_float))]
+#[inline(always)]
+pub(crate) fn round_to_i32_unclamped(v: f32) -> i32 {
+    let t = v as i32;
+    let f = v - t as f32;
+    t.saturating_add((f + f) as i32)
+}
+
 /// [`multiply_by_quantized_multiplier_64`] with its per-channel part (the 16-bit multiplier,
 /// the shift and its rounding term) computed once, for a channel applied to many rows.
 #[derive(Clone, Copy, Debug)]

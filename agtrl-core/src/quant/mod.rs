@@ -191,8 +191,17 @@ impl ActQuant {
     /// `clamp(round(x / scale) + zero_point, qmin, qmax)`; NaN maps to the zero point.
     #[inline]
     pub fn quantize(self, x: f32) -> i32 {
+        let v = x / self.scale;
+        // With |zero_point| <= 2^15 the clamp below implies round_to_i32's clamp to ±65536
+        // (a value beyond it lands beyond the code range on the same side either way), so the
+        // unclamped rounding gives the same code with two compares fewer.
+        #[cfg(not(agtrl_soft_float))]
+        if (-32768..=32767).contains(&self.zero_point) {
+            let q = fixed::round_to_i32_unclamped(v).saturating_add(self.zero_point);
+            return q.clamp(self.qmin(), self.qmax());
+        }
         // `roundf`, clamped to ±65536 first so the integer conversion is exact ([`round_to_i32`]).
-        let q = fixed::round_to_i32(x / self.scale) + self.zero_point;
+        let q = fixed::round_to_i32(v) + self.zero_point;
         q.clamp(self.qmin(), self.qmax())
     }
 
@@ -283,4 +292,55 @@ pub fn fold_bias(
         return Err(QuantError::BiasOverflow);
     }
     Ok(folded as i64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `quantize` equals its definition `clamp(round_to_i32(x / scale) + zp, qmin, qmax)` on
+    /// random and extreme inputs, for 8- and 16-bit points and zero points inside and outside
+    /// ±2^15 (the fast path's condition).
+    #[test]
+    fn quantize_equals_its_definition() {
+        let mut s = crate::rng::Rng::new(21);
+        let zps = [
+            0,
+            1,
+            -1,
+            127,
+            -128,
+            255,
+            32767,
+            -32768,
+            40000,
+            -40000,
+            i32::MAX / 2,
+        ];
+        for &zp in &zps {
+            for bits in [BITS_8, BITS_16] {
+                for t in 0..20_000 {
+                    let scale = match t % 4 {
+                        0 => 1.0,
+                        1 => 1e-4,
+                        2 => 3.7e3,
+                        _ => f32::from_bits(0x3000_0000 + (s.next_u64() as u32 >> 6)),
+                    };
+                    let a = ActQuant {
+                        scale,
+                        zero_point: zp,
+                        bits,
+                    };
+                    let x = match t % 5 {
+                        0 => f32::from_bits(s.next_u64() as u32),
+                        1 => (t as f32 - 10_000.0) * 0.5 * scale,
+                        _ => ((s.next_u64() >> 40) as f32 / 16_777_216.0 - 0.5) * 2e5 * scale,
+                    };
+                    let q = fixed::round_to_i32(x / scale).saturating_add(zp);
+                    let want = q.clamp(a.qmin(), a.qmax());
+                    assert_eq!(a.quantize(x), want, "x {x:e} scale {scale:e} zp {zp}");
+                }
+            }
+        }
+    }
 }
