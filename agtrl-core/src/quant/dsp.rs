@@ -10,8 +10,12 @@
 //! bit-for-bit check runs the assembly end to end). LLVM does not form `SMLAD` from plain
 //! Rust over int8 data (it emits `SMLABB` per MAC), hence the assembly.
 //!
-//! It also holds the one `asm!` kernel that loads memory, [`dot_rows_i16_i8`] (4 or 8 rows of
-//! int16 activations × one int8 weight row, CMSIS-NN style: word loads, `SXTB16`, `SMLAD`).
+//! It also holds the `asm!` kernels that load memory (CMSIS-NN style: word loads of int8
+//! weights and int16 activations, `SXTB16`, `SMLAD`), each running a whole layer's channel loop
+//! for one tile of rows, requantization and store included: [`dot_rows8_layer`] (8 rows),
+//! [`dot_rows4_layer`] (4 rows), [`dot_row1_layer`] (1 row), and the store loop
+//! [`requant_store_i16`]. [`dot_rows_i16_i8_portable`] and [`requant_store_i16_portable`] are
+//! the definitions they are tested against.
 //!
 //! # The rule for `unsafe` here
 //! This is the only module of agtrl-core with `unsafe`. Two kinds of block are allowed:
@@ -19,9 +23,10 @@
 //! * **memory-reading kernels** (a project decision of session 4, for the ≤ 1.5 instructions
 //!   per MAC aim of issue 6), under four conditions: compiled only for
 //!   `cfg(all(target_arch = "arm", agtrl_dsp))` with the portable Rust unchanged for every
-//!   other target; every bound proved in safe Rust before the block — here by the argument
-//!   types (references to fixed-size arrays) plus a checked alignment, so no input can make
-//!   the block read out of bounds, fault or panic; results bit for bit equal to the portable
+//!   other target; every bound proved in safe Rust before the block — by the argument types
+//!   (references to fixed-size arrays) and checked lengths and alignment, so no input can make
+//!   the block read or write out of bounds, fault or panic (it declines instead and the
+//!   portable path runs); results bit for bit equal to the portable
 //!   path (the firmware's host comparison and the pinned int8 tests); and the firmware's
 //!   start-up self-test runs the block against the portable path.
 //!
@@ -122,9 +127,8 @@ pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
 }
 
 /// `true` where the memory-reading `asm!` kernels are compiled in (Armv7E-M): there
-/// [`dot_rows_i16_i8_asm`], [`dot_rows8_requant_store`], [`dot_rows8_layer`],
-/// [`dot_rows4_layer`] and [`dot_row1_layer`] run (on aligned inputs), elsewhere they always
-/// decline.
+/// [`dot_rows8_layer`], [`dot_rows4_layer`] and [`dot_row1_layer`] run (on aligned inputs),
+/// elsewhere they always decline.
 pub const MEMORY_KERNELS: bool = cfg!(all(target_arch = "arm", agtrl_dsp));
 
 /// The int8 weight word `w` of channel `c` split into natural-order int16 pairs
@@ -136,8 +140,9 @@ fn split_natural_portable(w: &[u8; 4]) -> (u32, u32) {
     (pack_lo(e, o), pack_hi(e, o))
 }
 
-/// Portable [`dot_rows_i16_i8`]: `bias + Σ_k x[r][k]·w[k]` for each of the `N` rows, wrapping,
-/// in the same pairs as the assembly (the order does not matter: the sum wraps exactly).
+/// `bias + Σ_k x[r][k]·w[k]` for each of `N` rows of `4·K4` int16 activations against one
+/// int8 weight row, wrapping: the definition the `asm!` kernels' MACs are tested against, in
+/// the same pairs (the order does not matter: the sum wraps exactly).
 #[inline(always)]
 pub fn dot_rows_i16_i8_portable<const N: usize, const K4: usize>(
     x: &[[[i16; 4]; K4]; N],
@@ -154,52 +159,6 @@ pub fn dot_rows_i16_i8_portable<const N: usize, const K4: usize>(
         }
     }
     acc
-}
-
-/// `bias + Σ_k x[r][k]·w[k]` for `N` rows of `4·K4` int16 activations against one int8 weight
-/// row, into `out` (wrapping int32, exactly [`dot_rows_i16_i8_portable`]): the inner kernel of
-/// the int8 linear layers.
-///
-/// Runs [`dot_rows_i16_i8_asm`] when it can (Armv7E-M, `N` = 4 or 8, `K4` = 8 or 16, both
-/// buffers 4-byte aligned), else the portable Rust.
-#[inline(always)]
-pub fn dot_rows_i16_i8<const N: usize, const K4: usize>(
-    x: &[[[i16; 4]; K4]; N],
-    w: &[[u8; 4]; K4],
-    bias: i32,
-    out: &mut [i32; N],
-) {
-    if !dot_rows_i16_i8_asm(x, w, bias, out) {
-        *out = dot_rows_i16_i8_portable(x, w, bias);
-    }
-}
-
-/// The `asm!` kernel behind [`dot_rows_i16_i8`]; `false` (and `out` untouched) when it does
-/// not apply: not Armv7E-M, a shape other than `N` ∈ {4, 8} × `K4` ∈ {8, 16} (in_features
-/// 32 / 64), or a base pointer that is not 4-byte aligned. Public so that the firmware's
-/// self-test can prove it ran and equals the portable path.
-///
-/// One fully unrolled block per shape: per four inputs one `LDR` of the weight word, `SXTB16`
-/// ×2 + `PKHBT` + `PKHTB` to natural int16 pairs, then per row one `LDRD` of four activations
-/// and two `SMLAD`; the bias enters as the first `SMLAD`'s addend and the accumulators leave
-/// with one `STM`. 8 rows: 29 instructions per 32 MACs (0.91 per MAC), 4 rows: 17 per 16.
-#[inline(always)]
-pub fn dot_rows_i16_i8_asm<const N: usize, const K4: usize>(
-    x: &[[[i16; 4]; K4]; N],
-    w: &[[u8; 4]; K4],
-    bias: i32,
-    out: &mut [i32; N],
-) -> bool {
-    #[cfg(all(target_arch = "arm", agtrl_dsp))]
-    {
-        let aligned = (x.as_ptr() as usize | w.as_ptr() as usize).is_multiple_of(4);
-        aligned && asm_rows::dot_rows(x, w, bias, out)
-    }
-    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
-    {
-        let _ = (x, w, bias, out);
-        false
-    }
 }
 
 /// How [`requant_store_i16`] clamps: the two 16-bit code ranges with zero point 0.
@@ -276,46 +235,22 @@ fn sh_ok(sh: u32) -> bool {
     sh <= 31
 }
 
-/// [`dot_rows_i16_i8`] for 8 rows fused with [`requant_store_i16`]: the eight accumulators
-/// are requantized with `rq` = `(multiplier, 2^(right-1), right - 1)`, clamped by `clamp` and
-/// stored at `out[r·stride]`, `r < 8`, without leaving the registers. `false` (nothing
-/// written) when the `asm!` block does not apply — not Armv7E-M, `K4` not 8 or 16, a
-/// misaligned buffer, `right - 1 > 30`, or `out` shorter than `7·stride + 1` — and then the
-/// caller runs the two steps separately (which compute the same bits).
-#[inline(always)]
-pub fn dot_rows8_requant_store<const K4: usize>(
-    x: &[[[i16; 4]; K4]; 8],
-    w: &[[u8; 4]; K4],
-    bias: i32,
-    rq: (i32, i32, u32),
-    clamp: Clamp16,
-    out: &mut [i16],
-    stride: usize,
-) -> bool {
-    #[cfg(all(target_arch = "arm", agtrl_dsp))]
-    {
-        let aligned = (x.as_ptr() as usize | w.as_ptr() as usize).is_multiple_of(4);
-        let fits = stride <= usize::MAX / 16 && 7 * stride < out.len();
-        if !(aligned && fits && rq.2 <= 30) {
-            return false;
-        }
-        let params = [rq.0 as u32, rq.1 as u32, rq.2, (2 * stride) as u32];
-        asm_rows::dot_rows8_store(x, w, bias, &params, clamp, out)
-    }
-    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
-    {
-        let _ = (x, w, bias, rq, clamp, out, stride);
-        false
-    }
-}
-
-/// One octet of rows through `n = w.len()` output channels: for each channel `c`,
-/// [`dot_rows8_requant_store`] with `bias[c]` and `rq[c] = (multiplier, shift)` (a right
-/// shift: `shift` in `-31..=-1`, multiplier not `i32::MIN`), storing row `r` of channel `c` at
-/// `out[c + r·stride]` — the whole channel loop in one `asm!` block. `false` (nothing
-/// written) when it does not apply: not Armv7E-M, `K4` not 8 or 16, no channel, a short or
-/// misaligned buffer, or a channel whose requantization is not such a right shift.
-#[inline(always)]
+/// One octet of rows (`4·K4` int16 activations each) through `n = w.len()` output channels in
+/// one `asm!` block: for each channel `c`, the eight accumulators
+/// [`dot_rows_i16_i8_portable`]`(x, w[c], bias[c])`, requantized with `rq[c] = (multiplier,
+/// shift)` (a right shift: `shift` in `-31..=-1`, multiplier not `i32::MIN`) and clamped as
+/// [`requant_store_i16_portable`] does, row `r` stored at `out[c + r·stride]`. `false`
+/// (nothing written) when it does not apply: not Armv7E-M, `K4` not 8 or 16 (in_features 32
+/// / 64), no channel, a short or misaligned buffer, or a channel whose requantization is not
+/// such a right shift.
+///
+/// Per four inputs of a channel: one `LDR` of the weight word, `SXTB16` ×2 + `PKHBT` + `PKHTB`
+/// to natural int16 pairs, then per row one `LDRD` of four activations and two `SMLAD` — 29
+/// instructions per 32 MACs; the bias is the first `SMLAD`'s addend. Then per output 10
+/// instructions (`SMULL` in the accumulator's own register, the carry fold, `ASR`,
+/// `SSAT`/`USAT`, `STRH`), and about 25 per channel for its parameters and pointers.
+// Not inlined: one copy of each unrolled block per shape, shared by every caller.
+#[inline(never)]
 pub fn dot_rows8_layer<const K4: usize>(
     x: &[[[i16; 4]; K4]; 8],
     w: &[[[u8; 4]; K4]],
@@ -365,7 +300,8 @@ pub fn dot_rows8_layer<const K4: usize>(
 
 /// [`dot_rows8_layer`] for a quad of rows (row `r < 4` of channel `c` at `out[c + r·stride]`):
 /// the FFN's four-row calls.
-#[inline(always)]
+// Not inlined: one copy of each unrolled block per shape, shared by every caller.
+#[inline(never)]
 pub fn dot_rows4_layer<const K4: usize>(
     x: &[[[i16; 4]; K4]; 4],
     w: &[[[u8; 4]; K4]],
@@ -419,7 +355,8 @@ pub fn dot_rows4_layer<const K4: usize>(
 /// pairs so that each weight word needs only `SXTB16` ×2 (no `PKH`): 6 instructions per 4
 /// MACs. `false` (nothing written) when the `asm!` block does not apply (as for
 /// [`dot_rows8_layer`]).
-#[inline(always)]
+// Not inlined: one copy of each unrolled block per shape, shared by every caller.
+#[inline(never)]
 pub fn dot_row1_layer<const K4: usize>(
     x: &[[i16; 4]; K4],
     w: &[[[u8; 4]; K4]],
@@ -462,7 +399,7 @@ pub fn dot_row1_layer<const K4: usize>(
     }
 }
 
-/// The memory-reading kernels (Armv7E-M only). See [`dot_rows_i16_i8`].
+/// The memory-reading kernels (Armv7E-M only). See [`dot_rows8_layer`].
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
 mod asm_rows {
     /// Weight word `s` of the row at `r1` split into `(w0, w1)` → r4, `(w2, w3)` → r5, with r2
@@ -542,35 +479,6 @@ mod asm_rows {
             )
         };
     }
-    /// The 8-row tile for one row stride (bytes) and the steps after the first. r6, r7 and r9
-    /// (base pointer, Thumb frame pointer, platform register: not nameable as operands) are
-    /// saved with the output pointer and restored; the accumulators leave with one `STM`.
-    macro_rules! tile8 {
-        ($x:ident, $w:ident, $bias:ident, $out:ident, $rs:literal, [$($s:literal)*]) => {{
-            // SAFETY: see `dot_rows`.
-            unsafe {
-                core::arch::asm!(
-                    "push {{r3, r6, r7, r9}}",
-                    step8!(first, $rs),
-                    $( step8!($s, $rs), )*
-                    "ldr r0, [sp]",
-                    "stm r0, {{r6-r12, lr}}",
-                    "pop {{r3, r6, r7, r9}}",
-                    inout("r0") $x.as_ptr() => _,
-                    in("r1") $w.as_ptr(),
-                    out("r2") _,
-                    inout("r3") $out.as_mut_ptr() => _,
-                    out("r4") _,
-                    out("r5") _,
-                    out("r8") _,
-                    out("r10") _,
-                    out("r11") _,
-                    out("r12") _,
-                    inout("lr") $bias => _,
-                );
-            }
-        }};
-    }
     /// Requantizes the accumulator in register `acc` in place (its low word doubles as the
     /// 64-bit product's low half) and stores it: r0 multiplier, r1 `2^(right-1)`, r2
     /// `right - 1`, r3 output pointer (advanced by r4 bytes), r5 and lr temporaries.
@@ -591,50 +499,8 @@ mod asm_rows {
             )
         };
     }
-    /// The 8-row tile with the requantization and the store of its eight outputs fused in
-    /// (see [`super::dot_rows8_requant_store`]): after the MACs the row-7 accumulator (lr) is
-    /// spilled, the parameters come from the block at the pushed r3 and the output pointer
-    /// from the pushed r2, each row's accumulator
-    /// is requantized in its own register and stored, and row 7 is reloaded into r6 last.
-    macro_rules! tile8_store {
-        ($x:ident, $w:ident, $bias:ident, $params:ident, $out:ident, $rs:literal, [$($s:literal)*], $sat:literal) => {{
-            // SAFETY: see `dot_rows8_store`.
-            unsafe {
-                core::arch::asm!(
-                    "push {{r2, r3, r6, r7, r9}}",
-                    step8!(first, $rs),
-                    $( step8!($s, $rs), )*
-                    "str lr, [sp, #-4]!",
-                    "ldr r5, [sp, #8]",
-                    "ldm r5, {{r0, r1, r2, r4}}",
-                    "ldr r3, [sp, #4]",
-                    requant_one!("r6", $sat),
-                    requant_one!("r7", $sat),
-                    requant_one!("r8", $sat),
-                    requant_one!("r9", $sat),
-                    requant_one!("r10", $sat),
-                    requant_one!("r11", $sat),
-                    requant_one!("r12", $sat),
-                    "ldr r6, [sp], #4",
-                    requant_one!("r6", $sat),
-                    "pop {{r2, r3, r6, r7, r9}}",
-                    inout("r0") $x.as_ptr() => _,
-                    inout("r1") $w.as_ptr() => _,
-                    inout("r2") $out.as_mut_ptr() => _,
-                    inout("r3") $params.as_ptr() => _,
-                    out("r4") _,
-                    out("r5") _,
-                    out("r8") _,
-                    out("r10") _,
-                    out("r11") _,
-                    out("r12") _,
-                    inout("lr") $bias => _,
-                );
-            }
-        }};
-    }
-    /// [`tile8_store!`] over `n` channels in one block (see [`super::dot_rows8_layer`]). The
-    /// loop state lives in a `[u32; 7]` block — `xp, wp, bias, rq, out, 2·stride, n` — whose
+    /// The 8-row layer block (see [`super::dot_rows8_layer`]): accumulators r6–r12 and lr
+    /// (r6, r7, r9 pushed and popped: they cannot be named as operands). The loop state lives in a `[u32; 7]` block — `xp, wp, bias, rq, out, 2·stride, n` — whose
     /// address is the first word of the frame; per channel: its bias starts the MACs, its
     /// `(multiplier, shift)` pair becomes `(m, 2^(right-1), right-1)` in registers, the eight
     /// outputs are requantized and stored, and the pointers advance.
@@ -805,33 +671,6 @@ mod asm_rows {
             }
         }};
     }
-    /// The 4-row tile: registers r0–r5, r8, r10–r12 and lr only (nothing to save); the output
-    /// pointer waits in lr.
-    macro_rules! tile4 {
-        ($x:ident, $w:ident, $bias:ident, $out:ident, $rs:literal, [$($s:literal)*]) => {{
-            // SAFETY: see `dot_rows`.
-            unsafe {
-                core::arch::asm!(
-                    step4!(first, $rs),
-                    $( step4!($s, $rs), )*
-                    "stm lr, {{r8, r10, r11, r12}}",
-                    in("r0") $x.as_ptr(),
-                    in("r1") $w.as_ptr(),
-                    out("r2") _,
-                    out("r3") _,
-                    out("r4") _,
-                    out("r5") _,
-                    out("r8") _,
-                    out("r10") _,
-                    out("r11") _,
-                    inout("r12") $bias => _,
-                    in("lr") $out.as_mut_ptr(),
-                    options(nostack),
-                );
-            }
-        }};
-    }
-
     /// The store loop of [`super::requant_store_i16`].
     ///
     /// # Safety argument
@@ -889,44 +728,6 @@ mod asm_rows {
         }
     }
 
-    /// The fused 8-row tile of [`super::dot_rows8_requant_store`].
-    ///
-    /// # Safety argument
-    /// The MAC part reads exactly what [`dot_rows`] reads (same steps, same bounds and
-    /// alignment argument: the caller checked both base pointers). The parameter block is a
-    /// local `[u32; 4]` read by one `LDM`. The stores: eight `STRH` at `out + i·2·stride`,
-    /// `i < 8`, and the caller checked `7·stride < out.len()` (and `stride <= usize::MAX /
-    /// 16`, so the byte offsets do not overflow); `STRH` needs 2-byte alignment, which
-    /// `&mut [i16]` gives. The stack: r2 (the output pointer), r3, r6, r7, r9 pushed at entry
-    /// and popped at exit, one
-    /// word spilled and reloaded in between, so `sp` and those registers end as they began.
-    /// Every other register written is declared. Flags are clobbered (`ADDS`, `SMLAD`'s Q).
-    #[inline(always)]
-    pub(super) fn dot_rows8_store<const K4: usize>(
-        x: &[[[i16; 4]; K4]; 8],
-        w: &[[u8; 4]; K4],
-        bias: i32,
-        params: &[u32; 4],
-        clamp: super::Clamp16,
-        out: &mut [i16],
-    ) -> bool {
-        use super::Clamp16::{Full, Relu};
-        match (K4, clamp) {
-            (8, Full) => {
-                tile8_store!(x, w, bias, params, out, 64, [1 2 3 4 5 6 7], "ssat r5, #16, r5")
-            }
-            (8, Relu) => {
-                tile8_store!(x, w, bias, params, out, 64, [1 2 3 4 5 6 7], "usat r5, #15, r5")
-            }
-            (16, Full) => tile8_store!(x, w, bias, params, out, 128,
-                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "ssat r5, #16, r5"),
-            (16, Relu) => tile8_store!(x, w, bias, params, out, 128,
-                [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15], "usat r5, #15, r5"),
-            _ => return false,
-        }
-        true
-    }
-
     /// The channel loop of [`super::dot_rows8_layer`] over `state` =
     /// `[xp, wp, bias, rq, out, 2·stride, n]`.
     ///
@@ -935,9 +736,11 @@ mod asm_rows {
     /// `n >= 1`; `w`, `bias` and `rq` hold at least `n` rows / values / pairs and are 4-byte
     /// aligned (`LDRD` of the pair, `LDRD` of activations); `x` is one aligned octet of rows;
     /// `(n − 1) + 7·stride < out.len()` and `stride <= usize::MAX / 16`. Channel `c` (`c < n`)
-    /// reads weight row `c` (`4·K4` bytes at `wp + c·4K4`, the same offsets as [`dot_rows`]),
-    /// `bias[c]`, `rq[c]`, and the octet (same reads as [`dot_rows`]); it writes `out[c +
-    /// r·stride]` for `r < 8`, all in bounds. The counter `n` reaches 0 after exactly `n`
+    /// reads weight row `c` (`4·K4` bytes at `wp + c·4K4`: step `s < K4` reads word `s`),
+    /// `bias[c]`, `rq[c]`, and the octet (`x` is `&[[[i16; 4]; K4]; 8]`: step `s` of row `r`
+    /// reads bytes `8s + 8K4·r .. + 8`, the last ending at the array's size; the offsets are
+    /// assembler constants of the arm that matches `K4`, at most `8·15 + 128·7 = 1016`, inside
+    /// `LDRD`'s range); it writes `out[c + r·stride]` for `r < 8`, all in bounds. The counter `n` reaches 0 after exactly `n`
     /// channels (`SUBS` … `BNE`). The block writes only `state` (its own loop variables, a
     /// local the `&mut` makes exclusive), `out` and declared registers; r2, r3, r6, r7, r9
     /// are pushed first and popped last, and one spilled word is reloaded, so `sp` ends as it
@@ -1007,46 +810,6 @@ mod asm_rows {
         }
         true
     }
-
-    /// The `asm!` tiles into `out`: `true` for `N` = 4 / 8 and `K4` = 8 / 16, else `false`
-    /// (nothing run).
-    ///
-    /// # Safety argument (why the blocks are sound for every input)
-    /// * **Reads in bounds**: `x` and `w` are references to arrays, so all `N·K4·8`
-    ///   activation bytes and `K4·4` weight bytes are readable for the whole block. Step `s`
-    ///   of row `r` reads bytes `8s + 8K4·r .. + 8` of `x` (`s < K4`, `r < N`: the last read
-    ///   ends at `8K4·N`, the array's size) and bytes `4s .. 4s + 4` of `w`. The offsets are
-    ///   assembler constants of the arm that matches `(N, K4)`, at most `8·15 + 128·7 = 1016`,
-    ///   inside `LDRD`'s immediate range (0–1020). The match is on the same `N` / `K4` the
-    ///   references' types carry, so no arm reads past its arrays.
-    /// * **Alignment**: `LDRD` faults on a misaligned address; the caller
-    ///   ([`super::dot_rows_i16_i8_asm`]) checked that both base pointers are 4-byte aligned,
-    ///   and every offset is a multiple of 4.
-    /// * **Writes**: only `out` (one `STM` of `N` words at its start: exactly the array, which
-    ///   the `&mut` makes exclusive) and registers. Every register the block changes is
-    ///   declared (`out` / `inout`) or — r6, r7, r9, which cannot be named as operands —
-    ///   pushed first and popped last, so `sp` and those registers end as they began. The
-    ///   8-row block uses the stack for that (no `nostack`); nothing else touches memory.
-    /// * **Flags**: `SMLAD` may set the sticky Q flag; no block claims `preserves_flags`.
-    /// * **Arithmetic**: `SMLAD` wraps modulo 2^32 like [`super::smlad_portable`]; wrapping
-    ///   addition is associative, so the result equals the portable sum bit for bit (the
-    ///   firmware self-test and the pinned int8 tests check it).
-    #[inline(always)]
-    pub(super) fn dot_rows<const N: usize, const K4: usize>(
-        x: &[[[i16; 4]; K4]; N],
-        w: &[[u8; 4]; K4],
-        bias: i32,
-        out: &mut [i32; N],
-    ) -> bool {
-        match (N, K4) {
-            (8, 8) => tile8!(x, w, bias, out, 64, [1 2 3 4 5 6 7]),
-            (8, 16) => tile8!(x, w, bias, out, 128, [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15]),
-            (4, 8) => tile4!(x, w, bias, out, 64, [1 2 3 4 5 6 7]),
-            (4, 16) => tile4!(x, w, bias, out, 128, [1 2 3 4 5 6 7 8 9 10 11 12 13 14 15]),
-            _ => return false,
-        }
-        true
-    }
 }
 
 /// Portable `SMLALD`.
@@ -1094,8 +857,8 @@ mod tests {
         s.next_u64() as u32
     }
 
-    /// The memory kernel's portable definition (and, on the host, the wrapper, which falls
-    /// back to it) equals the scalar wrapping sum, extremes included.
+    /// The memory kernels' portable definition equals the scalar wrapping sum, extremes
+    /// included.
     #[test]
     fn dot_rows_equal_the_scalar_sum() {
         fn check<const N: usize, const K4: usize>(s: &mut crate::rng::Rng) {
@@ -1116,9 +879,6 @@ mod tests {
                     })
                 });
                 assert_eq!(dot_rows_i16_i8_portable(&x, &w, bias), want);
-                let mut got = [0; N];
-                dot_rows_i16_i8(&x, &w, bias, &mut got);
-                assert_eq!(got, want);
             }
         }
         let mut s = crate::rng::Rng::new(11);

@@ -19,10 +19,7 @@
 use core::ops::Range;
 
 #[cfg(all(target_arch = "arm", agtrl_dsp))]
-use super::dsp::{
-    Clamp16, dot_row1_layer, dot_rows_i16_i8, dot_rows4_layer, dot_rows8_layer,
-    dot_rows8_requant_store, requant_store_i16,
-};
+use super::dsp::{Clamp16, dot_row1_layer, dot_rows4_layer, dot_rows8_layer, requant_store_i16};
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
 
@@ -440,7 +437,6 @@ fn tile41_chunks(x: [&[[i16; 4]]; 4], w: &[[u8; 4]], acc: [i32; 4]) -> [i32; 4] 
 
 /// Four rows × one channel, `K4` chunks of four per row known at compile time: the row
 /// offsets become immediates, so one activation pointer serves all four rows.
-#[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
 #[inline(always)]
 fn tile41_fixed<const K4: usize>(x: [&[[i16; 4]; K4]; 4], w: &[[u8; 4]; K4], b: i32) -> [i32; 4] {
     let [x0, x1, x2, x3] = x;
@@ -459,10 +455,7 @@ fn tile41_fixed<const K4: usize>(x: [&[[i16; 4]; K4]; 4], w: &[[u8; 4]; K4], b: 
 const BLOCK: usize = 16;
 
 /// The accumulators `bias + Σ x·w` of the rows of `blk` (at most [`BLOCK`]) for one channel
-/// into `acc[..blk.len()]`.
-///
-/// Armv7E-M: 8-row then 4-row tiles through the `asm!` kernel [`dot_rows_i16_i8`] (word loads,
-/// `SMLAD`), single rows in Rust. Every other target: 4-row tiles and single rows in Rust.
+/// into `acc[..blk.len()]`: 4-row tiles, then single rows.
 #[inline(always)]
 fn block_accs<const K4: usize>(
     blk: &[[[i16; 4]; K4]],
@@ -470,37 +463,15 @@ fn block_accs<const K4: usize>(
     b: i32,
     acc: &mut [i32; BLOCK],
 ) {
-    #[cfg(all(target_arch = "arm", agtrl_dsp))]
-    {
-        let (octs, rest) = blk.as_chunks::<8>();
-        let (acc8, _) = acc.as_chunks_mut::<8>();
-        for (x, a) in octs.iter().zip(acc8.iter_mut()) {
-            dot_rows_i16_i8(x, w, b, a);
-        }
-        let done = 8 * octs.len();
-        let (quads, singles) = rest.as_chunks::<4>();
-        let tail = acc.get_mut(done..).unwrap_or(&mut []);
-        let (acc4, _) = tail.as_chunks_mut::<4>();
-        for (x, a) in quads.iter().zip(acc4.iter_mut()) {
-            dot_rows_i16_i8(x, w, b, a);
-        }
-        let done = done + 4 * quads.len();
-        for (x, a) in singles.iter().zip(acc.iter_mut().skip(done)) {
-            *a = tile11_chunks(x, w, b);
+    let mut quads = blk.chunks_exact(4);
+    for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
+        if let [x0, x1, x2, x3] = quad {
+            *a = tile41_fixed([x0, x1, x2, x3], w, b);
         }
     }
-    #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
-    {
-        let mut quads = blk.chunks_exact(4);
-        for (quad, a) in (&mut quads).zip(acc.as_chunks_mut::<4>().0) {
-            if let [x0, x1, x2, x3] = quad {
-                *a = tile41_fixed([x0, x1, x2, x3], w, b);
-            }
-        }
-        let done = blk.len() - quads.remainder().len();
-        for (x, a) in quads.remainder().iter().zip(acc.iter_mut().skip(done)) {
-            *a = tile11_chunks(x, w, b);
-        }
+    let done = blk.len() - quads.remainder().len();
+    for (x, a) in quads.remainder().iter().zip(acc.iter_mut().skip(done)) {
+        *a = tile11_chunks(x, w, b);
     }
 }
 
@@ -693,10 +664,11 @@ impl LinearQ<'_> {
     }
 
     /// Armv7E-M, [`LinearQ::requant_fixed`] into a 16-bit point with zero point 0 (every
-    /// point the exporter writes by default): per channel only the bias, the multiplier and
-    /// the shift are read, then each block runs the `asm!` tiles and the `asm!` store loop
-    /// ([`requant_store_i16`]). A channel whose requantization is not a plain right shift
-    /// (`shift` outside `-31..=-1` or multiplier `i32::MIN`) takes the general block path.
+    /// point the exporter writes by default): whole octets of rows, then one quad, through
+    /// every channel in one `asm!` block each ([`dot_rows8_layer`], [`dot_rows4_layer`]:
+    /// MACs, requantization and store); the rows left over — or everything, when a block
+    /// declines (misaligned parameters, a channel that is not a plain right shift) — channel
+    /// by channel in Rust, stored by [`store_column`].
     #[cfg(all(target_arch = "arm", agtrl_dsp))]
     #[inline(always)]
     fn requant_fixed_dsp<const K4: usize>(
@@ -739,43 +711,18 @@ impl LinearQ<'_> {
         if xrows.is_empty() {
             return;
         }
+        // The rest (rows left over, or parameters the blocks decline): channel by channel.
         for c in channels {
             let Some(w) = wrows.get(c) else {
                 return;
             };
             let b = self.bias.get(c);
-            let (m, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
-            let col = c - c0;
-            if m == i32::MIN || !(-31..=-1).contains(&shift) {
-                let q = Requant::new(m, shift);
-                let mut r = skip;
-                for blk in xrows.chunks(BLOCK) {
-                    block_accs(blk, w, b, acc);
-                    store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, col);
-                    r += blk.len();
-                }
-                continue;
-            }
-            let right = shift.unsigned_abs();
-            let rq = (m, 1i32 << (right - 1), right - 1);
-            // Octets of rows: MACs, requantization and store in one `asm!` block.
-            let (octs, _) = xrows.as_chunks::<8>();
-            let mut start = skip * stride + col;
-            let mut fused = 0;
-            for x in octs {
-                let buf = out.buf.get_mut(start..).unwrap_or(&mut []);
-                if !dot_rows8_requant_store(x, w, b, rq, clamp, buf, stride) {
-                    break;
-                }
-                start += 8 * stride;
-                fused += 8;
-            }
-            let left = xrows.get(fused..).unwrap_or(&[]);
-            for blk in left.chunks(BLOCK) {
+            let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+            let mut r = skip;
+            for blk in xrows.chunks(BLOCK) {
                 block_accs(blk, w, b, acc);
-                let buf = out.buf.get_mut(start..).unwrap_or(&mut []);
-                requant_store_i16(acc.get(..blk.len()).unwrap_or(&[]), rq, clamp, buf, stride);
-                start += blk.len() * stride;
+                store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
+                r += blk.len();
             }
         }
     }

@@ -281,32 +281,6 @@ fn dsp_selftest() -> bool {
         bad += u32::from(smlald(x, y, acc64) != smlald_portable(x, y, acc64));
     }
     hprintln!("AGTRL dsp-selftest inputs={} mismatches={}", n, bad);
-    let tiles = [
-        dot_rows_selftest::<8, 8>(&mut rng),
-        dot_rows_selftest::<8, 16>(&mut rng),
-        dot_rows_selftest::<4, 8>(&mut rng),
-        dot_rows_selftest::<4, 16>(&mut rng),
-    ];
-    let (runs, tile_bad) = tiles
-        .iter()
-        .fold((0, 0), |(r, b), (ran, wrong)| (r + ran, b + wrong));
-    hprintln!(
-        "AGTRL dsp-selftest kernel=dot_rows_i16_i8 asm-runs={} mismatches={}",
-        runs,
-        tile_bad
-    );
-    let fused = [
-        fused_selftest::<8>(&mut rng),
-        fused_selftest::<16>(&mut rng),
-    ];
-    let (fused_runs, fused_bad) = fused
-        .iter()
-        .fold((0, 0), |(r, b), (ran, wrong)| (r + ran, b + wrong));
-    hprintln!(
-        "AGTRL dsp-selftest kernel=dot_rows8_requant_store asm-runs={} mismatches={}",
-        fused_runs,
-        fused_bad
-    );
     let (layer_runs, layer_bad) = {
         let (a, b) = layer_selftest::<8>(&mut rng);
         let (c, d) = layer_selftest::<16>(&mut rng);
@@ -336,66 +310,11 @@ fn dsp_selftest() -> bool {
     // Where the memory kernels are not compiled in (thumbv6m) they must decline every call.
     let on = u32::from(agtrl_core::quant::dsp::MEMORY_KERNELS);
     bad == 0
-        && tile_bad == 0
-        && fused_bad == 0
         && layer_bad == 0
         && row1_bad == 0
         && store_bad == 0
-        && runs == on * tiles.len() as u32 * DOT_ROWS_TRIALS
-        && fused_runs == on * fused.len() as u32 * FUSED_TRIALS
         && layer_runs == on * 2 * LAYER_TRIALS
         && row1_runs == on * 2 * LAYER_TRIALS
-}
-
-/// Random tiles per shape in [`fused_selftest`].
-const FUSED_TRIALS: u32 = 300;
-
-/// `dot_rows8_requant_store` (MACs, requantization and store in one `asm!` block) against
-/// the portable tile followed by the portable store, on random tiles, shifts 1..=31, both
-/// clamps and strides 1..=70, into a buffer whose other slots must stay untouched.
-/// Returns (asm runs, mismatches).
-fn fused_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32) {
-    use agtrl_core::quant::dsp::{
-        Clamp16, dot_rows_i16_i8_portable, dot_rows8_requant_store, requant_store_i16_portable,
-    };
-    let mut t = Tile::<8, K4> {
-        x: [[[0; 4]; K4]; 8],
-        spare: [0; 4],
-        w: [[0; 4]; K4],
-    };
-    let (mut runs, mut bad) = (0u32, 0u32);
-    let mut got = [0i16; 7 * 70 + 8];
-    let mut want = [0i16; 7 * 70 + 8];
-    for trial in 0..FUSED_TRIALS {
-        for v in t.x.iter_mut().flatten().flatten() {
-            *v = rng.next_u32() as i16;
-        }
-        for v in t.w.iter_mut().flatten() {
-            *v = rng.next_u32() as u8;
-        }
-        let bias = rng.next_u32() as i32 >> (rng.next_u32() % 8);
-        let m = (1 << 30) | (rng.next_u32() as i32 & 0x3FFF_FFFF);
-        let right = 1 + rng.next_u32() % 31;
-        let rq = (m, 1i32 << (right - 1), right - 1);
-        let clamp = if trial % 2 == 0 {
-            Clamp16::Full
-        } else {
-            Clamp16::Relu
-        };
-        let stride = 1 + (rng.next_u32() % 70) as usize;
-        let len = 7 * stride + 1;
-        got.fill(0x1234);
-        want.fill(0x1234);
-        let ran = dot_rows8_requant_store(&t.x, &t.w, bias, rq, clamp, &mut got[..len], stride);
-        let acc = dot_rows_i16_i8_portable(&t.x, &t.w, bias);
-        requant_store_i16_portable(&acc, rq, clamp, &mut want[..len], stride);
-        if ran {
-            runs += 1;
-            bad += u32::from(got != want);
-        }
-    }
-    let _ = t.spare;
-    (runs, bad)
 }
 
 /// Random calls per shape in [`layer_selftest`].
@@ -498,6 +417,21 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
             stride,
         ));
         bad += u32::from(got != before);
+    }
+    // A view one i16 into the activations is misaligned: the block must decline.
+    let flat = t.x.as_flattened().as_flattened();
+    if let Some(x) = flat.get(1..).and_then(|v| {
+        v.as_chunks::<4>()
+            .0
+            .as_chunks::<K4>()
+            .0
+            .as_chunks::<8>()
+            .0
+            .first()
+    }) {
+        let n = 3;
+        let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        bad += u32::from(dot_rows8_layer(x, w, b, rq, Clamp16::Full, &mut got, n));
     }
     let _ = (t.w, t.spare);
     (runs.min(runs4), bad + runs.abs_diff(runs4))
@@ -610,70 +544,12 @@ fn requant_store_selftest(rng: &mut agtrl_core::rng::Rng) -> u32 {
     bad
 }
 
-/// Random tiles per shape in [`dot_rows_selftest`].
-const DOT_ROWS_TRIALS: u32 = 500;
-
-/// Activations with the 4-byte alignment the `asm!` kernel needs (and one misaligned view).
+/// Activations with the 4-byte alignment the `asm!` kernels need (and one misaligned view).
 #[repr(C, align(8))]
 struct Tile<const N: usize, const K4: usize> {
     x: [[[i16; 4]; K4]; N],
     spare: [i16; 4],
     w: [[u8; 4]; K4],
-}
-
-/// `dot_rows_i16_i8_asm` (the `asm!` kernel that loads memory) against the portable Rust on
-/// [`DOT_ROWS_TRIALS`] random `N × 4·K4` tiles, a third of them with extreme values
-/// (-32768 × -128 everywhere: the largest lane products), plus the
-/// fallback on a misaligned activation view. Returns (asm runs, mismatches).
-fn dot_rows_selftest<const N: usize, const K4: usize>(
-    rng: &mut agtrl_core::rng::Rng,
-) -> (u32, u32) {
-    use agtrl_core::quant::dsp::{dot_rows_i16_i8, dot_rows_i16_i8_asm, dot_rows_i16_i8_portable};
-    let mut t = Tile::<N, K4> {
-        x: [[[0; 4]; K4]; N],
-        spare: [0; 4],
-        w: [[0; 4]; K4],
-    };
-    let (mut runs, mut bad) = (0u32, 0u32);
-    for trial in 0..DOT_ROWS_TRIALS {
-        let extreme = trial % 3 == 0;
-        for v in t.x.iter_mut().flatten().flatten() {
-            *v = if extreme {
-                i16::MIN
-            } else {
-                rng.next_u32() as i16
-            };
-        }
-        for v in t.w.iter_mut().flatten() {
-            *v = if extreme { 0x80 } else { rng.next_u32() as u8 };
-        }
-        let bias = rng.next_u32() as i32;
-        let want = dot_rows_i16_i8_portable(&t.x, &t.w, bias);
-        let mut got = [0i32; N];
-        if dot_rows_i16_i8_asm(&t.x, &t.w, bias, &mut got) {
-            runs += 1;
-            bad += u32::from(got != want);
-        }
-    }
-    // A view one i16 into the buffer is misaligned: the asm must decline and the wrapper
-    // must still give the portable result.
-    let flat = t.x.as_flattened().as_flattened();
-    if let Some(x) = flat.get(1..).and_then(|v| {
-        v.as_chunks::<4>()
-            .0
-            .as_chunks::<K4>()
-            .0
-            .as_chunks::<N>()
-            .0
-            .first()
-    }) {
-        let mut got = [0i32; N];
-        bad += u32::from(dot_rows_i16_i8_asm(x, &t.w, 7, &mut got));
-        dot_rows_i16_i8(x, &t.w, 7, &mut got);
-        bad += u32::from(got != dot_rows_i16_i8_portable(x, &t.w, 7));
-    }
-    let _ = t.spare;
-    (runs, bad)
 }
 
 /// Seed of the kernel-only measurement's activations (the host draws the same).
