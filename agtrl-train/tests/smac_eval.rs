@@ -16,6 +16,31 @@ fn tmp(name: &str) -> PathBuf {
     common::tmp("smac", name)
 }
 
+/// `agtrl train` of a tiny run of `env` into `out` (140 env steps: one update of 2 envs ×
+/// 70 steps, no evaluation), plus `extra` flags.
+fn train_tiny(env: &str, out: &str, seed: &str, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--env",
+        env,
+        "--steps",
+        "140",
+        "--seed",
+        seed,
+        "--out",
+        out,
+        "--n-envs",
+        "2",
+        "--rollout-len",
+        "70",
+        "--eval-episodes",
+        "0",
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    agtrl(&args)
+}
+
 fn ok(o: &Output) {
     assert!(
         o.status.success(),
@@ -69,24 +94,7 @@ fn smac_env_reset_with_the_protocol_seed_is_the_scripted_battle() {
 fn eval_with_episode_seeds_is_deterministic_and_named_after_them() {
     let out = tmp("eval-seeds");
     let o = out.to_str().unwrap();
-    ok(&agtrl(&[
-        "train",
-        "--env",
-        "smac:5m_vs_6m",
-        "--steps",
-        "140",
-        "--seed",
-        "3",
-        "--out",
-        o,
-        "--n-envs",
-        "2",
-        "--rollout-len",
-        "70",
-        "--eval-episodes",
-        "0",
-        "--quiet",
-    ]));
+    ok(&train_tiny("smac:5m_vs_6m", o, "3", &[]));
     let run = |start: &str, json: &str| -> serde_json::Value {
         let path = out.join(json);
         ok(&agtrl(&[
@@ -217,26 +225,12 @@ fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
 fn smac_opponent_trains_into_the_config_and_eval_can_override_it() {
     let out = tmp("opponent");
     let o = out.to_str().unwrap();
-    ok(&agtrl(&[
-        "train",
-        "--env",
+    ok(&train_tiny(
         "smac:5m_vs_6m",
-        "--steps",
-        "140",
-        "--seed",
-        "4",
-        "--out",
         o,
-        "--n-envs",
-        "2",
-        "--rollout-len",
-        "70",
-        "--eval-episodes",
-        "0",
-        "--quiet",
-        "--smac-opponent",
-        "nearest",
-    ]));
+        "4",
+        &["--smac-opponent", "nearest"],
+    ));
     let cfg = agtrl_train::run::load_config(&out).unwrap();
     assert_eq!(
         cfg.smac_opponent,
@@ -349,28 +343,7 @@ fn handicap_level_rises_linearly_to_the_real_task() {
 fn handicap_trains_into_the_config_and_bad_use_is_refused_early() {
     let out = tmp("handicap");
     let o = out.to_str().unwrap();
-    let train = |dir: &str, env: &str, extra: &[&str]| {
-        let mut args = vec![
-            "train",
-            "--env",
-            env,
-            "--steps",
-            "140",
-            "--seed",
-            "4",
-            "--out",
-            dir,
-            "--n-envs",
-            "2",
-            "--rollout-len",
-            "35",
-            "--eval-episodes",
-            "0",
-            "--quiet",
-        ];
-        args.extend_from_slice(extra);
-        agtrl(&args)
-    };
+    let train = |dir: &str, env: &str, extra: &[&str]| train_tiny(env, dir, "4", extra);
     ok(&train(
         o,
         "smac:5m_vs_6m",
@@ -417,24 +390,7 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
     };
     let out = tmp("compare");
     let o = out.to_str().unwrap();
-    ok(&agtrl(&[
-        "train",
-        "--env",
-        "smac:5m_vs_6m",
-        "--steps",
-        "140",
-        "--seed",
-        "5",
-        "--out",
-        o,
-        "--n-envs",
-        "2",
-        "--rollout-len",
-        "70",
-        "--eval-episodes",
-        "0",
-        "--quiet",
-    ]));
+    ok(&train_tiny("smac:5m_vs_6m", o, "5", &[]));
     let read = |p: &std::path::Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };
