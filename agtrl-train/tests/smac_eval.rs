@@ -405,21 +405,16 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
         ),
         (2, OpponentAi::FocusFire, 0.6, &["--handicap", "0.6"][..]),
     ] {
-        let json = out.join(format!("cmp-{case}.json"));
-        let mut args = vec![
-            "compare-scripted",
-            "--run",
-            o,
-            "--episodes",
-            "6",
-            "--seed",
-            "1000",
-            "--json",
-            json.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        ok(&agtrl(&args));
-        let c = read(&json);
+        // Both commands on battles 1000..1005, with `extra`, JSON to `name`.
+        let run = |cmd: &str, seeds: &str, name: String| {
+            let json = out.join(name);
+            let mut args = vec![cmd, "--run", o, "--episodes", "6", seeds, "1000", "--json"];
+            args.push(json.to_str().unwrap());
+            args.extend_from_slice(extra);
+            ok(&agtrl(&args));
+            read(&json)
+        };
+        let c = run("compare-scripted", "--seed", format!("cmp-{case}.json"));
         assert_eq!(c["opponent"], opp.name());
         let rows = c["rows"].as_array().unwrap();
         let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
@@ -450,21 +445,7 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
         assert_eq!(rows[1]["wins"], s.wins);
         assert!((rows[1]["mean_return"].as_f64().unwrap() - s.mean_return).abs() < 1e-9);
         // The trained row is `agtrl eval` on the same battles against the same opponent.
-        let ev = out.join(format!("ev-{case}.json"));
-        let mut args = vec![
-            "eval",
-            "--run",
-            o,
-            "--episodes",
-            "6",
-            "--episode-seeds",
-            "1000",
-            "--json",
-            ev.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        ok(&agtrl(&args));
-        let e = read(&ev);
+        let e = run("eval", "--episode-seeds", format!("ev-{case}.json"));
         assert_eq!(rows[0]["mean_return"], e["mean_return"]);
         assert_eq!(rows[0]["win_rate"], e["success"]);
     }
