@@ -200,6 +200,9 @@ fn variant_table() {
 struct Oracle {
     k: usize,
     state: u64,
+    /// Play-outs on copies whose random stream is reseeded ([`Battle::reseed`]): the
+    /// search no longer knows the future cooldown jitter.
+    blind: bool,
 }
 
 impl Oracle {
@@ -211,8 +214,11 @@ impl Oracle {
         self.state.wrapping_mul(0x2545_F491_4F6C_DD1D)
     }
 
-    fn playout(b: &Battle, first: &[usize]) -> f64 {
+    fn playout(&mut self, b: &Battle, first: &[usize]) -> f64 {
         let mut sim = b.clone();
+        if self.blind {
+            sim.reseed(self.next());
+        }
         let mut actions = first.to_vec();
         let mut ret = 0.0;
         loop {
@@ -229,7 +235,7 @@ impl Oracle {
 impl SmacPolicy for Oracle {
     fn act(&mut self, b: &Battle, actions: &mut [usize]) {
         ScriptedPolicy.act(b, actions);
-        let mut best = (Self::playout(b, actions), actions.to_vec());
+        let mut best = (self.playout(b, actions), actions.to_vec());
         let mut cand = actions.to_vec();
         for _ in 0..self.k {
             cand.copy_from_slice(actions);
@@ -241,7 +247,7 @@ impl SmacPolicy for Oracle {
                     *a = avail[(self.next() % avail.len() as u64) as usize];
                 }
             }
-            let r = Self::playout(b, &cand);
+            let r = self.playout(b, &cand);
             if r > best.0 {
                 best = (r, cand.clone());
             }
@@ -259,7 +265,11 @@ fn oracle_planner_table() {
         let s = evaluate(
             sc,
             SmacConfig::default(),
-            &mut Oracle { k, state: 7 },
+            &mut Oracle {
+                k,
+                state: 7,
+                blind: false,
+            },
             episodes,
             1000,
         )
@@ -361,4 +371,58 @@ fn nearest_variant_table() {
             s.mean_steps
         );
     }
+}
+
+#[test]
+#[ignore = "slow (about 3 minutes in release): the oracle planner without knowledge of the future jitter (README, SMAC 5m_vs_6m)"]
+fn blind_oracle_planner_table() {
+    let sc = Scenario::by_name("5m_vs_6m").unwrap();
+    for k in [64, 256, 1024] {
+        let s = evaluate(
+            sc,
+            SmacConfig::default(),
+            &mut Oracle {
+                k,
+                state: 7,
+                blind: true,
+            },
+            200,
+            1000,
+        )
+        .unwrap();
+        println!(
+            "| blind planner (play-outs reseeded), {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
+            s.win_rate(),
+            s.wins,
+            s.episodes,
+            s.mean_return,
+            s.mean_steps
+        );
+    }
+}
+
+#[test]
+fn reseed_keeps_the_units_and_changes_only_the_future_draws() {
+    let mut a = Battle::by_name("5m_vs_6m", SmacConfig::default(), 1000).unwrap();
+    let mut actions = vec![0; a.n_allies()];
+    let mut b = a.clone();
+    b.reseed(99);
+    assert_eq!(a.units(), b.units(), "reseeding moves nothing");
+    let mut c = a.clone();
+    let mut diverged = false;
+    while !a.is_done() {
+        ScriptedPolicy.act(&a, &mut actions);
+        a.step(&actions).unwrap();
+        c.step(&actions).unwrap();
+        assert_eq!(
+            a.units(),
+            c.units(),
+            "a plain clone replays the same battle"
+        );
+        if !b.is_done() {
+            b.step(&actions).unwrap();
+            diverged |= a.units() != b.units();
+        }
+    }
+    assert!(diverged, "other jitter draws give another battle");
 }

@@ -392,6 +392,13 @@ impl Battle {
         Ok(())
     }
 
+    /// Replace the battle's random stream (cooldown jitter from now on) with a fresh one
+    /// seeded by `seed`, keeping every unit as it is. For search: a copy that plays a step
+    /// out without knowing the real battle's future draws.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed);
+    }
+
     /// The enemies' start-health fraction (see [`set_enemy_health`](Self::set_enemy_health)).
     pub fn enemy_health(&self) -> f32 {
         self.enemy_health
