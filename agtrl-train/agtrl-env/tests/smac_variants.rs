@@ -404,7 +404,7 @@ fn blind_oracle_planner_table() {
 #[test]
 fn reseed_keeps_the_units_and_changes_only_the_future_draws() {
     let mut a = Battle::by_name("5m_vs_6m", SmacConfig::default(), 1000).unwrap();
-    let mut actions = vec![0; a.n_allies()];
+    let (mut actions, mut other) = (vec![0; a.n_allies()], vec![0; a.n_allies()]);
     let mut b = a.clone();
     b.reseed(99);
     assert_eq!(a.units(), b.units(), "reseeding moves nothing");
@@ -420,7 +420,8 @@ fn reseed_keeps_the_units_and_changes_only_the_future_draws() {
             "a plain clone replays the same battle"
         );
         if !b.is_done() {
-            b.step(&actions).unwrap();
+            ScriptedPolicy.act(&b, &mut other);
+            b.step(&other).unwrap();
             diverged |= a.units() != b.units();
         }
     }
