@@ -1508,10 +1508,26 @@ fn layer_norm_rows<const R: usize, const H: usize>(
             var /= h as f32;
             let inv = 1.0 / libm::sqrtf(var + LN_EPS);
             let outs = row_out.iter_mut().zip(out.iter_mut());
-            for (((t, gc), bc), (slot, code)) in tmp.iter().zip(g).zip(bs).zip(outs) {
-                let y = (*t - mean) * inv * gc + bc;
-                *slot = y;
-                *code = a_out.quantize(y) as i16;
+            let rows = tmp.iter().zip(g).zip(bs).zip(outs);
+            if a_out.zero_point == 0 && a_out.bits == BITS_16 {
+                // The 16-bit point with zero point 0 (the exporter's default) spelled out, so
+                // that its clamp is one `SSAT`: the same `quantize`.
+                let a16 = ActQuant {
+                    zero_point: 0,
+                    bits: BITS_16,
+                    ..a_out
+                };
+                for (((t, gc), bc), (slot, code)) in rows {
+                    let y = (*t - mean) * inv * gc + bc;
+                    *slot = y;
+                    *code = a16.quantize(y) as i16;
+                }
+            } else {
+                for (((t, gc), bc), (slot, code)) in rows {
+                    let y = (*t - mean) * inv * gc + bc;
+                    *slot = y;
+                    *code = a_out.quantize(y) as i16;
+                }
             }
         }
         return;
