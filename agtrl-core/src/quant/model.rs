@@ -1016,6 +1016,7 @@ impl<'a> QModel<'a> {
             let staged = ffn.get(..n * d).unwrap_or(&[]);
             // The code range after the fused ReLU ([`store`] with `relu`), read once.
             let (zp, hi) = (a_emb.zero_point, a_emb.qmax());
+            let zp16 = zp == 0 && hi == 32767;
             let x_rows = x.get_mut(r0 * h..).unwrap_or(&mut []);
             let res_rows = res_a.get_mut(r0..).unwrap_or(&mut []);
             for c in 0..h {
@@ -1027,7 +1028,13 @@ impl<'a> QModel<'a> {
                 for (xin, (xrow, rrow)) in staged.chunks_exact(d.max(1)).zip(rows_out) {
                     let acc = dot_i16_le_i64(xin, wrow, bias);
                     if let Some(slot) = xrow.get_mut(c) {
-                        *slot = rq.apply(acc).saturating_add(zp).clamp(zp, hi) as i16;
+                        let y = rq.apply(acc);
+                        // The default 16-bit point (zero point 0): one `USAT`.
+                        *slot = if zp16 {
+                            y.clamp(0, 32767)
+                        } else {
+                            y.saturating_add(zp).clamp(zp, hi)
+                        } as i16;
                     }
                     if let Some(slot) = rrow.get_mut(c) {
                         // `.max(0.0)` as libm's `fmaxf` gives it, without the call.
