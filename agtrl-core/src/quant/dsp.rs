@@ -235,24 +235,25 @@ fn sh_ok(sh: u32) -> bool {
     sh <= 31
 }
 
-/// One octet of rows (`4·K4` int16 activations each) through `n = w.len()` output channels in
-/// one `asm!` block: for each channel `c`, the eight accumulators
-/// [`dot_rows_i16_i8_portable`]`(x, w[c], bias[c])`, requantized with `rq[c] = (multiplier,
-/// shift)` (a right shift: `shift` in `-31..=-1`, multiplier not `i32::MIN`) and clamped as
-/// [`requant_store_i16_portable`] does, row `r` stored at `out[c + r·stride]`. `false`
-/// (nothing written) when it does not apply: not Armv7E-M, `K4` not 8 or 16 (in_features 32
-/// / 64), no channel, a short or misaligned buffer, or a channel whose requantization is not
-/// such a right shift.
+/// Octets of rows (`4·K4` int16 activations each; octet `o` is rows `8o..8o + 8`) through
+/// `n = w.len()` output channels, one `asm!` block per octet: for each channel `c`, the eight
+/// accumulators [`dot_rows_i16_i8_portable`]`(x[o], w[c], bias[c])`, requantized with
+/// `rq[c] = (multiplier, shift)` (a right shift: `shift` in `-31..=-1`, multiplier not
+/// `i32::MIN`) and clamped as [`requant_store_i16_portable`] does, row `r` stored at
+/// `out[c + r·stride]`. `false` (nothing written) when it does not apply: not Armv7E-M, `K4`
+/// not 8 or 16 (in_features 32 / 64), no octet or no channel, a short or misaligned buffer, or
+/// a channel whose requantization is not such a right shift. Everything is checked once per
+/// call, before the first block.
 ///
 /// Per four inputs of a channel: one `LDR` of the weight word, `SXTB16` ×2 + `PKHBT` + `PKHTB`
 /// to natural int16 pairs, then per row one `LDRD` of four activations and two `SMLAD` — 29
 /// instructions per 32 MACs; the bias is the first `SMLAD`'s addend. Then per output 10
 /// instructions (`SMULL` in the accumulator's own register, the carry fold, `ASR`,
-/// `SSAT`/`USAT`, `STRH`), and about 25 per channel for its parameters and pointers.
+/// `SSAT`/`USAT`, `STRH`), and about 40 per channel and octet for its parameters and pointers.
 // Not inlined: one copy of each unrolled block per shape, shared by every caller.
 #[inline(never)]
 pub fn dot_rows8_layer<const K4: usize>(
-    x: &[[[i16; 4]; K4]; 8],
+    x: &[[[[i16; 4]; K4]; 8]],
     w: &[[[u8; 4]; K4]],
     bias: &[i32],
     rq: &[[i32; 2]],
@@ -262,17 +263,19 @@ pub fn dot_rows8_layer<const K4: usize>(
 ) -> bool {
     #[cfg(all(target_arch = "arm", agtrl_dsp))]
     {
-        let n = w.len();
+        let (n, rows) = (w.len(), 8 * x.len());
         let aligned = (x.as_ptr() as usize
             | w.as_ptr() as usize
             | bias.as_ptr() as usize
             | rq.as_ptr() as usize)
             .is_multiple_of(4);
+        // The last slot written: channel n − 1 of row 8·octets − 1.
         let fits = n >= 1
+            && rows >= 8
             && bias.len() >= n
             && rq.len() >= n
-            && stride <= usize::MAX / 16
-            && (n - 1) + 7 * stride < out.len();
+            && stride <= usize::MAX / 16 / rows
+            && (n - 1) + (rows - 1) * stride < out.len();
         let shifts_ok = rq
             .iter()
             .take(n)
@@ -280,16 +283,24 @@ pub fn dot_rows8_layer<const K4: usize>(
         if !(aligned && fits && shifts_ok) {
             return false;
         }
-        let mut state = [
-            x.as_ptr() as u32,
-            w.as_ptr() as u32,
-            bias.as_ptr() as u32,
-            rq.as_ptr() as u32,
-            out.as_mut_ptr() as u32,
-            (2 * stride) as u32,
-            n as u32,
-        ];
-        asm_rows::dot_rows8_layer::<K4>(&mut state, clamp)
+        let base = out.as_mut_ptr();
+        for (o, xo) in x.iter().enumerate() {
+            // In bounds: 8·o·stride <= (rows − 8)·stride < out.len() (checked above).
+            let out_o = base.wrapping_add(8 * o * stride);
+            let mut state = [
+                xo.as_ptr() as u32,
+                w.as_ptr() as u32,
+                bias.as_ptr() as u32,
+                rq.as_ptr() as u32,
+                out_o as u32,
+                (2 * stride) as u32,
+                n as u32,
+            ];
+            if !asm_rows::dot_rows8_layer::<K4>(&mut state, clamp) {
+                return false;
+            }
+        }
+        true
     }
     #[cfg(not(all(target_arch = "arm", agtrl_dsp)))]
     {
@@ -735,7 +746,8 @@ mod asm_rows {
     /// The caller ([`super::dot_rows8_layer`]) built `state` from live borrows and checked:
     /// `n >= 1`; `w`, `bias` and `rq` hold at least `n` rows / values / pairs and are 4-byte
     /// aligned (`LDRD` of the pair, `LDRD` of activations); `x` is one aligned octet of rows;
-    /// `(n − 1) + 7·stride < out.len()` and `stride <= usize::MAX / 16`. Channel `c` (`c < n`)
+    /// the output pointer is `out + 8o·stride` for octet `o`, and `(n − 1) + (8o + 7)·stride <
+    /// out.len()` (the whole call's last slot) with no overflow. Channel `c` (`c < n`)
     /// reads weight row `c` (`4·K4` bytes at `wp + c·4K4`: step `s < K4` reads word `s`),
     /// `bias[c]`, `rq[c]`, and the octet (`x` is `&[[[i16; 4]; K4]; 8]`: step `s` of row `r`
     /// reads bytes `8s + 8K4·r .. + 8`, the last ending at the array's size; the offsets are

@@ -691,12 +691,9 @@ impl LinearQ<'_> {
             self.bias.as_i32s().and_then(|b| b.get(channels.clone())),
             rq_pairs.and_then(|r| r.get(channels.clone())),
         ) {
-            for x in xrows.as_chunks::<8>().0 {
-                let buf = out.buf.get_mut(skip * stride..).unwrap_or(&mut []);
-                if !dot_rows8_layer(x, ws, bs, rs, clamp, buf, stride) {
-                    break;
-                }
-                skip += 8;
+            let (octs, _) = xrows.as_chunks::<8>();
+            if !octs.is_empty() && dot_rows8_layer(octs, ws, bs, rs, clamp, out.buf, stride) {
+                skip = 8 * octs.len();
             }
             // Then one quad (the FFN's four-row calls, an odd half-octet).
             let quad = xrows.get(skip..).and_then(|r| r.first_chunk::<4>());

@@ -331,6 +331,10 @@ struct LayerParams<const K4: usize> {
     rq: [[i32; 2]; LAYER_CHANNELS],
 }
 
+/// Two aligned octets of rows (a multi-octet call of `dot_rows8_layer`).
+#[repr(C, align(8))]
+struct Octets<const K4: usize>([[[[i16; 4]; K4]; 8]; 2]);
+
 /// `dot_rows8_layer` (the whole channel loop of one octet of rows in one `asm!` block) and
 /// `dot_rows4_layer` (the same for its first four rows) against the portable tile and store
 /// per channel, on 1..=12 random channels with shifts
@@ -379,7 +383,15 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         got.fill(0x2468);
         want.fill(0x2468);
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
-        let ran = dot_rows8_layer(&t.x, w, b, rq, clamp, &mut got[..len], stride);
+        let ran = dot_rows8_layer(
+            core::slice::from_ref(&t.x),
+            w,
+            b,
+            rq,
+            clamp,
+            &mut got[..len],
+            stride,
+        );
         runs += u32::from(ran);
         for c in 0..n {
             let acc = dot_rows_i16_i8_portable(&t.x, &p.w[c], p.bias[c]);
@@ -408,7 +420,7 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         let before = got;
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
         bad += u32::from(dot_rows8_layer(
-            &t.x,
+            core::slice::from_ref(&t.x),
             w,
             b,
             rq,
@@ -418,6 +430,30 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
         ));
         bad += u32::from(got != before);
     }
+    // Two octets in one call (the second the first's rows reversed): row r of octet o at
+    // out[c + (8o + r)·stride].
+    let mut two = Octets::<K4>([t.x; 2]);
+    two.0[1].reverse();
+    let n = 5;
+    let stride = n + 3;
+    let len = (n - 1) + 15 * stride + 1;
+    let mut got2 = [0x1111i16; 16 * (LAYER_CHANNELS + 3)];
+    let mut want2 = got2;
+    for rq in p.rq.iter_mut() {
+        rq[1] = -1 - (rng.next_u32() % 31) as i32;
+    }
+    let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+    let ran = dot_rows8_layer(&two.0, w, b, rq, Clamp16::Full, &mut got2[..len], stride);
+    for (o, xo) in two.0.iter().enumerate() {
+        for c in 0..n {
+            let acc = dot_rows_i16_i8_portable(xo, &p.w[c], p.bias[c]);
+            let right = p.rq[c][1].unsigned_abs();
+            let q = (p.rq[c][0], 1i32 << (right - 1), right - 1);
+            let at = c + 8 * o * stride;
+            requant_store_i16_portable(&acc, q, Clamp16::Full, &mut want2[at..len], stride);
+        }
+    }
+    bad += u32::from(ran != agtrl_core::quant::dsp::MEMORY_KERNELS || (ran && got2 != want2));
     // A view one i16 into the activations is misaligned: the block must decline.
     let flat = t.x.as_flattened().as_flattened();
     if let Some(x) = flat.get(1..).and_then(|v| {
@@ -431,6 +467,7 @@ fn layer_selftest<const K4: usize>(rng: &mut agtrl_core::rng::Rng) -> (u32, u32)
     }) {
         let n = 3;
         let (w, b, rq) = (&p.w[..n], &p.bias[..n], &p.rq[..n]);
+        let x = core::slice::from_ref(x);
         bad += u32::from(dot_rows8_layer(x, w, b, rq, Clamp16::Full, &mut got, n));
     }
     let _ = (t.w, t.spare);
