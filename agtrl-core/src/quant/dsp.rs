@@ -757,7 +757,8 @@ mod asm_rows {
     /// local the `&mut` makes exclusive), `out` and declared registers; r2, r3, r6, r7, r9
     /// are pushed first and popped last, and one spilled word is reloaded, so `sp` ends as it
     /// began. The Q flag and the condition flags are clobbered.
-    #[inline(always)]
+    // Not inlined into the caller's octet loop: loop peeling would copy the unrolled blocks.
+    #[inline(never)]
     pub(super) fn dot_rows8_layer<const K4: usize>(
         state: &mut [u32; 7],
         clamp: super::Clamp16,
