@@ -1,5 +1,8 @@
-//! Warm start for Predator-Prey: behaviour cloning of the scripted chase-nearest predators
-//! on the agent's own observation, before PPO fine-tunes the policy.
+//! Warm start: behaviour cloning of a teacher on the agent's own observation, before PPO
+//! fine-tunes the policy. Predator-Prey's teacher is the scripted chase-nearest predators
+//! (`chase`); SMAC's are the scripted focus-fire policy (`scripted`) and the blind
+//! look-ahead planner (`planner`, [`agtrl_env::smac::Planner`]: a centralised search over
+//! copies of the battle, which the decentralised student imitates from its local view).
 //!
 //! 1. [`chase_demos`] runs the run's own tag environment (same view, same prey) under
 //!    [`ScriptedKind::ChaseNearest`] and records every predator's entity rows and allow mask
@@ -17,6 +20,7 @@
 
 use agtrl_env::mpe::{MpeEnv, TagConfig};
 use agtrl_env::policy::{ScriptedKind, ScriptedPolicy};
+use agtrl_env::smac::{Planner, ScriptedPolicy as SmacScripted, SmacConfig, SmacEnv, SmacPolicy};
 use agtrl_env::{EnvError, MultiAgentEnv};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -33,10 +37,18 @@ use crate::training::{Learner, Ppo, TrainError, reset_seed};
 /// The warm start's report in the run folder.
 pub const REPORT_FILE: &str = "warm_start.json";
 
+/// The teachers and the environments they teach.
+pub const TEACHERS: [(&str, &str); 3] = [
+    ("chase", "tag"),
+    ("scripted", "smac:<scenario>"),
+    ("planner", "smac:<scenario>"),
+];
+
 /// Behaviour-cloning settings (`config.json` → `"warm_start"`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BcConfig {
-    /// Scripted teacher; only `chase` (chase-nearest, Predator-Prey) exists.
+    /// Teacher: `chase` (Predator-Prey's chase-nearest), `scripted` (SMAC focus fire) or
+    /// `planner` (SMAC's blind look-ahead planner).
     pub teacher: String,
     /// Demonstration episodes (10 % of them are held out for the agreement check).
     pub episodes: usize,
@@ -49,6 +61,13 @@ pub struct BcConfig {
     /// Probability that a demonstration step executes a random action instead of the
     /// teacher's (the label stays the teacher's).
     pub noise: f64,
+    /// `planner`: perturbed joint actions tried per step (each played out to the end).
+    #[serde(default = "default_planner_candidates")]
+    pub planner_candidates: usize,
+}
+
+fn default_planner_candidates() -> usize {
+    256
 }
 
 impl Default for BcConfig {
@@ -60,6 +79,7 @@ impl Default for BcConfig {
             lr: 1e-3,
             minibatch: 256,
             noise: 0.2,
+            planner_candidates: default_planner_candidates(),
         }
     }
 }
@@ -67,11 +87,14 @@ impl Default for BcConfig {
 impl BcConfig {
     /// Checks the settings; the message names the flag.
     pub fn validate(&self) -> Result<(), String> {
-        if self.teacher != "chase" {
+        if !TEACHERS.iter().any(|(t, _)| *t == self.teacher) {
             return Err(format!(
-                "unknown --warm-start teacher `{}`; valid: chase",
+                "unknown --warm-start teacher `{}`; valid: chase, scripted, planner",
                 self.teacher
             ));
+        }
+        if self.teacher == "planner" && self.planner_candidates == 0 {
+            return Err("--bc-planner-candidates must be > 0".into());
         }
         if self.episodes < 2 || self.epochs == 0 || self.minibatch == 0 {
             return Err("--bc-episodes must be >= 2, --bc-epochs and the minibatch > 0".into());
@@ -86,6 +109,26 @@ impl BcConfig {
             return Err(format!("--bc-noise must be in [0, 1], got {}", self.noise));
         }
         Ok(())
+    }
+
+    /// Checks that the teacher teaches `env`; the message names both.
+    pub fn check_env(&self, env: &str) -> Result<(), String> {
+        let ok = match self.teacher.as_str() {
+            "chase" => env == "tag",
+            _ => env.starts_with("smac:"),
+        };
+        if ok {
+            Ok(())
+        } else {
+            let want = TEACHERS
+                .iter()
+                .find(|(t, _)| *t == self.teacher)
+                .map_or("?", |(_, e)| e);
+            Err(format!(
+                "--warm-start {} needs --env {want}, not {env}",
+                self.teacher
+            ))
+        }
     }
 }
 
@@ -215,6 +258,112 @@ pub fn chase_demos(
     Ok(out)
 }
 
+/// The run's SMAC environment as a [`SmacEnv`] (the teachers need the battle): its map,
+/// opponent, enemy-id columns and view.
+pub fn smac_env(cfg: &TrainConfig) -> Result<SmacEnv, EnvError> {
+    let scenario = cfg
+        .env
+        .strip_prefix("smac:")
+        .ok_or(EnvError::InvalidParam {
+            name: "warm_start",
+            reason: format!(
+                "the SMAC teachers need --env smac:<scenario>, not {}",
+                cfg.env
+            ),
+        })?;
+    let config = SmacConfig {
+        opponent: cfg.smac_opponent.unwrap_or_default(),
+        ..SmacConfig::default()
+    };
+    let mut env = SmacEnv::new(scenario, config)?;
+    env.set_enemy_ids(cfg.smac_enemy_ids)?;
+    env.set_view(view_for(cfg, &EvalOverrides::default()))?;
+    Ok(env)
+}
+
+/// `episodes` episodes of the run's SMAC map (the real map: no handicap) led by `teacher`,
+/// reset with seeds derived from `seed`: every *living* agent's entity rows and allow mask
+/// with the teacher's action as the label. With probability `noise` an agent executes a
+/// uniformly random available action instead (the label stays the teacher's).
+pub fn smac_demos(
+    cfg: &TrainConfig,
+    episodes: usize,
+    noise: f64,
+    seed: u64,
+    teacher: &mut dyn SmacPolicy,
+) -> Result<Demos, EnvError> {
+    if cfg.has(Ablation::NoGraph) {
+        return Err(EnvError::InvalidParam {
+            name: "warm_start",
+            reason: "the SMAC teachers record entity rows; w/o Graph is not supported".into(),
+        });
+    }
+    let mut env = smac_env(cfg)?;
+    let spec = env.spec().clone();
+    let (r, d, n) = (spec.max_rows, spec.feat_dim, spec.n_agents);
+    let mut rng = SplitMix::new(seed ^ 0xBC_0000_0003);
+    let mut rows = vec![0.0f32; n * r * d];
+    let mut bits = vec![0u64; n * r];
+    let (mut labels, mut acts, mut rew) = (vec![0usize; n], vec![0usize; n], vec![0.0f32; n]);
+    let mut avail = Vec::new();
+    let mut out = Demos {
+        r,
+        d,
+        ..Demos::default()
+    };
+    for ep in 0..episodes {
+        env.reset(reset_seed(seed ^ 0xBC, 0, ep as u64));
+        while !env.is_done() {
+            env.entity_obs(&mut rows, &mut bits)?;
+            teacher.act(env.battle(), &mut labels);
+            for i in 0..n {
+                acts[i] = labels[i];
+                if !env.battle().units()[i].alive {
+                    continue;
+                }
+                out.rows
+                    .extend_from_slice(&rows[i * r * d..(i + 1) * r * d]);
+                for mask in &bits[i * r..(i + 1) * r] {
+                    out.allow.extend((0..r).map(|q| (mask >> q) & 1 == 1));
+                }
+                out.labels.push(labels[i]);
+                if rng.next_f64() < noise {
+                    avail.clear();
+                    avail.extend(
+                        (0..spec.n_actions).filter(|&a| env.battle().action_available(i, a)),
+                    );
+                    if !avail.is_empty() {
+                        acts[i] = avail[(rng.next_u64() % avail.len() as u64) as usize];
+                    }
+                }
+            }
+            env.step_into(&acts, &mut rew)?;
+        }
+    }
+    Ok(out)
+}
+
+/// The demonstrations `bc` asks for, for the run's environment.
+fn demos(
+    cfg: &TrainConfig,
+    bc: &BcConfig,
+    episodes: usize,
+    noise: f64,
+    seed: u64,
+) -> Result<Demos, EnvError> {
+    match bc.teacher.as_str() {
+        "chase" => chase_demos(cfg, episodes, noise, seed),
+        "scripted" => smac_demos(cfg, episodes, noise, seed, &mut SmacScripted),
+        _ => smac_demos(
+            cfg,
+            episodes,
+            noise,
+            seed,
+            &mut Planner::new(bc.planner_candidates, true, seed ^ 0x9E37_79B9),
+        ),
+    }
+}
+
 /// What a behaviour-cloning pass did.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BcReport {
@@ -311,14 +460,15 @@ pub fn clone_policy(
     Ok((policy, losses))
 }
 
-/// Behaviour-clones chase-nearest into `ppo`'s actor (the critic stays as initialised).
+/// Behaviour-clones `bc`'s teacher into `ppo`'s actor (the critic stays as initialised).
 pub fn warm_start(ppo: &mut Ppo, cfg: &TrainConfig, bc: &BcConfig) -> Result<BcReport, TrainError> {
     bc.validate().map_err(TrainError::Config)?;
+    bc.check_env(&cfg.env).map_err(TrainError::Config)?;
     let t0 = std::time::Instant::now();
     let held = (bc.episodes / 10).max(1);
-    let train = chase_demos(cfg, bc.episodes - held, bc.noise, cfg.seed)?;
+    let train = demos(cfg, bc, bc.episodes - held, bc.noise, cfg.seed)?;
     // Held-out episodes: other seeds, no noise (the teacher's own state distribution).
-    let heldout = chase_demos(cfg, held, 0.0, cfg.seed ^ 0xBC_4E1D)?;
+    let heldout = demos(cfg, bc, held, 0.0, cfg.seed ^ 0xBC_4E1D)?;
     let pcfg = ppo.policy_config().clone();
     let device = ppo.device().clone();
     let policy = Policy::from_tensors(&pcfg, &ppo.policy_tensors(), &device)?;

@@ -70,14 +70,11 @@ pub fn train(
     time_limit_min: Option<f64>,
 ) -> anyhow::Result<()> {
     if let Some(bc) = &cfg.warm_start {
-        if cfg.env != "tag" || cfg.algo != "ppo" {
-            bail!(
-                "--warm-start chase needs --env tag and --algo ppo (got {} / {})",
-                cfg.env,
-                cfg.algo
-            );
-        }
         bc.validate().map_err(anyhow::Error::msg)?;
+        bc.check_env(&cfg.env).map_err(anyhow::Error::msg)?;
+        if cfg.algo != "ppo" {
+            bail!("--warm-start needs --algo ppo (got {})", cfg.algo);
+        }
     }
     if let Some(h) = &cfg.handicap {
         h.validate().map_err(anyhow::Error::msg)?;

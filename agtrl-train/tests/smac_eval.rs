@@ -451,3 +451,105 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// SMAC demonstrations (`bc::smac_demos`): one sample per living agent and step, labelled
+/// with the teacher's action on the battle, rows as the environment gives them.
+#[test]
+fn smac_demos_record_living_agents_with_the_teachers_actions() {
+    use agtrl_env::smac::{ScriptedPolicy, SmacPolicy};
+    let cfg = agtrl_train::config::TrainConfig::new("smac:5m_vs_6m", 100, 1);
+    let d = agtrl_train::bc::smac_demos(&cfg, 3, 0.0, 9, &mut ScriptedPolicy).unwrap();
+    let env = agtrl_train::bc::smac_env(&cfg).unwrap();
+    let (r, f) = (env.spec().max_rows, env.spec().feat_dim);
+    assert_eq!((d.r, d.d), (r, f));
+    assert!(
+        d.len() > 3 * 5,
+        "at least one step of 5 agents per episode: {}",
+        d.len()
+    );
+    assert_eq!(d.rows.len(), d.len() * r * f);
+    assert_eq!(d.allow.len(), d.len() * r * r);
+    // Replaying the teacher's own episodes gives the same labels (noise 0: it acted them).
+    let mut env = agtrl_train::bc::smac_env(&cfg).unwrap();
+    let mut want = Vec::new();
+    let mut acts = vec![0; 5];
+    let mut rew = vec![0.0; 5];
+    for ep in 0..3 {
+        env.reset(agtrl_train::training::reset_seed(9 ^ 0xBC, 0, ep));
+        while !env.is_done() {
+            ScriptedPolicy.act(env.battle(), &mut acts);
+            for (i, &a) in acts.iter().enumerate() {
+                if env.battle().units()[i].alive {
+                    want.push(a);
+                }
+            }
+            env.step_into(&acts, &mut rew).unwrap();
+        }
+    }
+    assert_eq!(d.labels, want);
+    assert!(d.labels.iter().any(|&a| a >= 6), "the teacher attacks");
+}
+
+/// `--warm-start scripted|planner` on SMAC: the student agrees with its teacher more after
+/// cloning than before, the report is written, and a teacher for another environment is
+/// refused before anything is written.
+#[test]
+fn smac_warm_start_clones_the_teacher_and_wrong_pairs_are_refused() {
+    let out = tmp("warm");
+    let o = out.to_str().unwrap();
+    ok(&train_tiny(
+        "smac:5m_vs_6m",
+        o,
+        "6",
+        &[
+            "--warm-start",
+            "scripted",
+            "--bc-episodes",
+            "30",
+            "--bc-epochs",
+            "10",
+            "--smac-enemy-ids",
+        ],
+    ));
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("warm_start.json")).unwrap())
+            .unwrap();
+    let (before, after) = (
+        rep["heldout_agreement_before"].as_f64().unwrap(),
+        rep["heldout_agreement_after"].as_f64().unwrap(),
+    );
+    eprintln!("held-out agreement {before} -> {after}");
+    assert!(after > before + 0.2, "cloning helped: {before} -> {after}");
+    let _ = std::fs::remove_dir_all(&out);
+    // The planner teacher runs end to end (tiny search).
+    ok(&train_tiny(
+        "smac:5m_vs_6m",
+        o,
+        "6",
+        &[
+            "--warm-start",
+            "planner",
+            "--bc-planner-candidates",
+            "2",
+            "--bc-episodes",
+            "3",
+            "--bc-epochs",
+            "1",
+        ],
+    ));
+    let cfg = agtrl_train::run::load_config(&out).unwrap();
+    assert_eq!(cfg.warm_start.unwrap().planner_candidates, 2);
+    let _ = std::fs::remove_dir_all(&out);
+    for (env, teacher, why) in [
+        ("tag", "planner", "needs --env smac:<scenario>"),
+        ("smac:5m_vs_6m", "chase", "needs --env tag"),
+    ] {
+        let bad = tmp(&format!("warm-bad-{teacher}"));
+        let e = train_tiny(env, bad.to_str().unwrap(), "1", &["--warm-start", teacher]);
+        assert!(!e.status.success(), "{env} {teacher}");
+        let err = String::from_utf8_lossy(&e.stderr);
+        assert!(err.contains(why), "{env} {teacher}: {err}");
+        assert!(!bad.join("config.json").exists());
+        let _ = std::fs::remove_dir_all(&bad);
+    }
+}

@@ -6,7 +6,8 @@
 //! collision radii ([`units`]); SMAC's scenarios with SMAC's episode limits
 //! ([`scenario`]); SMAC's discrete actions, availability masks and reward, and SMAC-like
 //! observation and state vectors ([`features`]); a built-in opponent that attack-moves to
-//! the nearest of our units and focuses fire; scripted reference policies ([`scripted`]).
+//! the nearest of our units and focuses fire; scripted reference policies ([`scripted`]); a look-ahead planner as a training teacher
+//! ([`planner`]).
 //! It does not run, link or imitate the StarCraft II engine: no pathfinding beyond
 //! sliding along walls, no RVO collision avoidance, no abilities or upgrades, and its
 //! numbers (win rates, returns) are not comparable with results on real SMAC.
@@ -31,6 +32,7 @@
 
 pub mod env;
 pub mod features;
+pub mod planner;
 pub mod scenario;
 pub mod scripted;
 pub mod sim;
@@ -38,6 +40,7 @@ pub mod units;
 
 pub use env::{SMAC_RADIUS, SmacEnv};
 pub use features::{ENTITY_FEAT_DIM, ENTITY_FEATURES, Layout};
+pub use planner::Planner;
 pub use scenario::{SCENARIOS, Scenario, Terrain, scenario_names};
 pub use scripted::{
     RandomPolicy, RetreatPolicy, ScriptedPolicy, SmacPolicy, StopPolicy, WinStats, evaluate,

@@ -6,8 +6,8 @@
 
 use agtrl_env::smac::scripted::move_towards;
 use agtrl_env::smac::{
-    Battle, Command, OpponentAi, RetreatPolicy, Scenario, ScriptedPolicy, SmacConfig, SmacPolicy,
-    WinStats, evaluate,
+    Battle, Command, OpponentAi, Planner, RetreatPolicy, Scenario, ScriptedPolicy, SmacConfig,
+    SmacPolicy, WinStats, evaluate,
 };
 
 /// First attack action (SMAC: 0 no-op, 1 stop, 2–5 moves, 6 + j attack enemy j).
@@ -191,71 +191,6 @@ fn variant_table() {
     }
 }
 
-/// An oracle planner: at every step it tries the scripted joint action and `k` random
-/// perturbations of it (each living agent switches to a random available action with
-/// probability 0.3), plays each out to the end on a *clone* of the battle (which also
-/// knows the future cooldown jitter) with the scripted policy, and keeps the best by
-/// return. An upper-bound probe of what look-ahead could win, not a policy an agent could
-/// run.
-struct Oracle {
-    k: usize,
-    state: u64,
-    /// Play-outs on copies whose random stream is reseeded ([`Battle::reseed`]): the
-    /// search no longer knows the future cooldown jitter.
-    blind: bool,
-}
-
-impl Oracle {
-    fn next(&mut self) -> u64 {
-        // xorshift64*
-        self.state ^= self.state >> 12;
-        self.state ^= self.state << 25;
-        self.state ^= self.state >> 27;
-        self.state.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-
-    fn playout(&mut self, b: &Battle, first: &[usize]) -> f64 {
-        let mut sim = b.clone();
-        if self.blind {
-            sim.reseed(self.next());
-        }
-        let mut actions = first.to_vec();
-        let mut ret = 0.0;
-        loop {
-            let s = sim.step(&actions).expect("available actions");
-            ret += f64::from(s.reward);
-            if s.terminated || s.truncated {
-                return ret;
-            }
-            ScriptedPolicy.act(&sim, &mut actions);
-        }
-    }
-}
-
-impl SmacPolicy for Oracle {
-    fn act(&mut self, b: &Battle, actions: &mut [usize]) {
-        ScriptedPolicy.act(b, actions);
-        let mut best = (self.playout(b, actions), actions.to_vec());
-        let mut cand = actions.to_vec();
-        for _ in 0..self.k {
-            cand.copy_from_slice(actions);
-            for (i, a) in cand.iter_mut().enumerate() {
-                if b.units()[i].alive && self.next() % 10 < 3 {
-                    let avail: Vec<usize> = (1..b.n_actions())
-                        .filter(|&x| b.action_available(i, x))
-                        .collect();
-                    *a = avail[(self.next() % avail.len() as u64) as usize];
-                }
-            }
-            let r = self.playout(b, &cand);
-            if r > best.0 {
-                best = (r, cand.clone());
-            }
-        }
-        actions.copy_from_slice(&best.1);
-    }
-}
-
 #[test]
 #[ignore = "slow (about 5 minutes in release): the oracle planner's win rate (README, SMAC 5m_vs_6m)"]
 fn oracle_planner_table() {
@@ -265,11 +200,7 @@ fn oracle_planner_table() {
         let s = evaluate(
             sc,
             SmacConfig::default(),
-            &mut Oracle {
-                k,
-                state: 7,
-                blind: false,
-            },
+            &mut Planner::new(k, false, 7),
             episodes,
             1000,
         )
@@ -381,11 +312,7 @@ fn blind_oracle_planner_table() {
         let s = evaluate(
             sc,
             SmacConfig::default(),
-            &mut Oracle {
-                k,
-                state: 7,
-                blind: true,
-            },
+            &mut Planner::new(k, true, 7),
             200,
             1000,
         )

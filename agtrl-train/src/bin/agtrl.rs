@@ -189,9 +189,13 @@ struct TrainArgs {
     /// Curriculum: share of the run's steps after which the handicap is 1 (default 0.5).
     #[arg(long, value_name = "F", requires = "handicap")]
     handicap_until: Option<f64>,
-    /// Warm start the actor by behaviour cloning a scripted teacher before PPO (tag: chase).
-    #[arg(long, value_parser = ["chase"])]
+    /// Warm start the actor by behaviour cloning a teacher before PPO (tag: chase; SMAC:
+    /// scripted focus fire or the blind look-ahead planner).
+    #[arg(long, value_parser = ["chase", "scripted", "planner"])]
     warm_start: Option<String>,
+    /// Warm start with `planner`: perturbed joint actions tried (and played out) per step.
+    #[arg(long)]
+    bc_planner_candidates: Option<usize>,
     /// Warm start: demonstration episodes.
     #[arg(long)]
     bc_episodes: Option<usize>,
@@ -370,8 +374,10 @@ fn main() -> ExitCode {
                 bc.epochs = a.bc_epochs.unwrap_or(bc.epochs);
                 bc.noise = a.bc_noise.unwrap_or(bc.noise);
                 bc.lr = a.bc_lr.unwrap_or(bc.lr);
+                bc.planner_candidates = a.bc_planner_candidates.unwrap_or(bc.planner_candidates);
                 cfg.warm_start = Some(bc);
-            } else if a.bc_episodes.is_some()
+            } else if a.bc_planner_candidates.is_some()
+                || a.bc_episodes.is_some()
                 || a.bc_epochs.is_some()
                 || a.bc_noise.is_some()
                 || a.bc_lr.is_some()
