@@ -287,20 +287,16 @@ fn smac_opponent_trains_into_the_config_and_eval_can_override_it() {
     let err = String::from_utf8_lossy(&e.stderr);
     assert!(err.contains("focus-fire, nearest"), "{err}");
     let bad = tmp("opponent-spread");
-    let e = agtrl(&[
-        "train",
-        "--env",
+    let e = train_tiny(
         "spread",
-        "--steps",
-        "50",
-        "--out",
         bad.to_str().unwrap(),
-        "--smac-opponent",
-        "nearest",
-    ]);
+        "1",
+        &["--smac-opponent", "nearest"],
+    );
     assert!(!e.status.success());
     let err = String::from_utf8_lossy(&e.stderr);
     assert!(err.contains("smac_opponent"), "{err}");
+    assert!(!bad.join("config.json").exists());
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&bad);
 }

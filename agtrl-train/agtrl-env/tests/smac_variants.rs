@@ -191,22 +191,14 @@ fn variant_table() {
     }
 }
 
-#[test]
-#[ignore = "slow (about 5 minutes in release): the oracle planner's win rate (README, SMAC 5m_vs_6m)"]
-fn oracle_planner_table() {
+/// Prints the planner's row per candidate count on the protocol's 200 battles.
+fn planner_table(blind: bool, name: &str) {
     let sc = Scenario::by_name("5m_vs_6m").unwrap();
-    let episodes = 200;
     for k in [64, 256, 1024] {
-        let s = evaluate(
-            sc,
-            SmacConfig::default(),
-            &mut Planner::new(k, false, 7),
-            episodes,
-            1000,
-        )
-        .unwrap();
+        let mut p = Planner::new(k, blind, 7);
+        let s = evaluate(sc, SmacConfig::default(), &mut p, 200, 1000).unwrap();
         println!(
-            "| oracle planner, {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
+            "| {name}, {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
             s.win_rate(),
             s.wins,
             s.episodes,
@@ -214,6 +206,12 @@ fn oracle_planner_table() {
             s.mean_steps
         );
     }
+}
+
+#[test]
+#[ignore = "slow (about 5 minutes in release): the oracle planner's win rate (README, SMAC 5m_vs_6m)"]
+fn oracle_planner_table() {
+    planner_table(false, "oracle planner");
 }
 
 /// Against the chasing [`OpponentAi::Nearest`]: the scripted policy, except that an agent
@@ -305,27 +303,9 @@ fn nearest_variant_table() {
 }
 
 #[test]
-#[ignore = "slow (about 3 minutes in release): the oracle planner without knowledge of the future jitter (README, SMAC 5m_vs_6m)"]
+#[ignore = "slow (about 1.5 minutes in release): the oracle planner without knowledge of the future jitter (README, SMAC 5m_vs_6m)"]
 fn blind_oracle_planner_table() {
-    let sc = Scenario::by_name("5m_vs_6m").unwrap();
-    for k in [64, 256, 1024] {
-        let s = evaluate(
-            sc,
-            SmacConfig::default(),
-            &mut Planner::new(k, true, 7),
-            200,
-            1000,
-        )
-        .unwrap();
-        println!(
-            "| blind planner (play-outs reseeded), {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
-            s.win_rate(),
-            s.wins,
-            s.episodes,
-            s.mean_return,
-            s.mean_steps
-        );
-    }
+    planner_table(true, "blind planner (play-outs reseeded)");
 }
 
 #[test]
