@@ -648,15 +648,32 @@ impl LinearQ<'_> {
             self.requant_fixed_dsp(xrows, wrows, channels, out, clamp, &mut acc);
             return;
         }
+        self.requant_columns(xrows, wrows, channels, out, 0, &mut acc);
+    }
+
+    /// Channel by channel: blocks of [`BLOCK`] rows accumulated by [`block_accs`], then
+    /// requantized and stored by [`store_column`] from output row `first_row` on. The
+    /// portable body of [`LinearQ::requant_fixed`] and the remainder of its Armv7E-M path.
+    #[inline(always)]
+    fn requant_columns<const K4: usize>(
+        &self,
+        xrows: &[[[i16; 4]; K4]],
+        wrows: &[[[u8; 4]; K4]],
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+        first_row: usize,
+        acc: &mut [i32; BLOCK],
+    ) {
+        let c0 = channels.start;
         for c in channels {
             let Some(w) = wrows.get(c) else {
                 return;
             };
             let b = self.bias.get(c);
             let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
-            let mut r = 0;
+            let mut r = first_row;
             for blk in xrows.chunks(BLOCK) {
-                block_accs(blk, w, b, &mut acc);
+                block_accs(blk, w, b, acc);
                 store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
                 r += blk.len();
             }
@@ -680,7 +697,6 @@ impl LinearQ<'_> {
         clamp: Clamp16,
         acc: &mut [i32; BLOCK],
     ) {
-        let c0 = channels.start;
         let stride = out.stride.max(1);
         // Whole octets of rows through every channel, one `asm!` block per octet (when the
         // parameter tensors are aligned and every channel is a plain right shift).
@@ -709,19 +725,7 @@ impl LinearQ<'_> {
             return;
         }
         // The rest (rows left over, or parameters the blocks decline): channel by channel.
-        for c in channels {
-            let Some(w) = wrows.get(c) else {
-                return;
-            };
-            let b = self.bias.get(c);
-            let q = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
-            let mut r = skip;
-            for blk in xrows.chunks(BLOCK) {
-                block_accs(blk, w, b, acc);
-                store_column(acc.get(..blk.len()).unwrap_or(&[]), q, out, r, c - c0);
-                r += blk.len();
-            }
-        }
+        self.requant_columns(xrows, wrows, channels, out, skip, acc);
     }
 
     /// Armv7E-M, [`LinearQ::requant_fixed`] for fewer than 4 rows: each row through every
