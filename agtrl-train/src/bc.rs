@@ -20,7 +20,7 @@
 
 use agtrl_env::mpe::{MpeEnv, TagConfig};
 use agtrl_env::policy::{ScriptedKind, ScriptedPolicy};
-use agtrl_env::smac::{Planner, ScriptedPolicy as SmacScripted, SmacConfig, SmacEnv, SmacPolicy};
+use agtrl_env::smac::{Planner, ScriptedPolicy as SmacScripted, SmacEnv, SmacPolicy};
 use agtrl_env::{EnvError, MultiAgentEnv};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Ablation, TrainConfig};
 use crate::data::{Dims, obs_tensors, to_vec};
-use crate::inference::{EvalOverrides, view_for};
+use crate::inference::{EvalOverrides, env_options, view_for};
 use crate::model::{Policy, PolicyConfig, SplitMix};
 use crate::training::{Learner, Ppo, TrainError, reset_seed};
 
@@ -271,13 +271,9 @@ pub fn smac_env(cfg: &TrainConfig) -> Result<SmacEnv, EnvError> {
                 cfg.env
             ),
         })?;
-    let config = SmacConfig {
-        opponent: cfg.smac_opponent.unwrap_or_default(),
-        ..SmacConfig::default()
-    };
-    let mut env = SmacEnv::new(scenario, config)?;
-    env.set_enemy_ids(cfg.smac_enemy_ids)?;
-    env.set_view(view_for(cfg, &EvalOverrides::default()))?;
+    let ov = EvalOverrides::default();
+    let mut env = agtrl_env::make_smac_env(scenario, &env_options(cfg, &ov))?;
+    env.set_view(view_for(cfg, &ov))?;
     Ok(env)
 }
 

@@ -292,6 +292,27 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalReport) {
     }
 }
 
+/// A run folder's final model on `device`, checked against the evaluation environment's
+/// rows and features (`dims`): a mismatch is an error naming both.
+pub(crate) fn load_run_policy(
+    run_dir: &Path,
+    dims: &crate::data::Dims,
+    device: &burn::tensor::Device,
+) -> anyhow::Result<Policy> {
+    let model_path = run_dir.join(files::MODEL);
+    let (pcfg, tensors) = load_policy(&model_path, dims.rows)?;
+    if pcfg.feat_dim != dims.feat {
+        bail!(
+            "{}: the policy reads {} features per row, but the environment with these settings gives {}",
+            model_path.display(),
+            pcfg.feat_dim,
+            dims.feat
+        );
+    }
+    Policy::from_tensors(&pcfg, &tensors, device)
+        .with_context(|| format!("{}", model_path.display()))
+}
+
 /// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
 /// scripted win-rate protocol of agtrl-env's SMAC tests) instead of a seed derived from `seed`.
 pub fn eval(
@@ -311,22 +332,10 @@ pub fn eval(
         bail!("--comm-dropout must be in [0, 1], got {p}");
     }
     let cfg = run::load_config(run_dir)?;
-    let model_path = run_dir.join(files::MODEL);
     let mut envs = build_envs(&cfg, ov, episodes.min(25))
         .context("cannot build the evaluation environment")?;
-    let d = envs.dims;
-    let (pcfg, tensors) = load_policy(&model_path, d.rows)?;
-    if pcfg.feat_dim != d.feat {
-        bail!(
-            "{}: the policy reads {} features per row, but the environment with these settings gives {}",
-            model_path.display(),
-            pcfg.feat_dim,
-            d.feat
-        );
-    }
     let device = crate::backend::device();
-    let policy = Policy::from_tensors(&pcfg, &tensors, &device)
-        .with_context(|| format!("{}", model_path.display()))?;
+    let policy = load_run_policy(run_dir, &envs.dims, &device)?;
     let seeds = match first_seed {
         Some(s) => EpisodeSeeds::Consecutive(s),
         None => EpisodeSeeds::Derived(seed),

@@ -482,19 +482,8 @@ fn run_smac(
     use anyhow::Context;
     let envs = crate::inference::build_envs(cfg, &EvalOverrides::default(), 1)
         .context("cannot build the evaluation environment")?;
-    let model_path = run_dir.join(crate::run::files::MODEL);
-    let (pcfg, tensors) = crate::store::load_policy(&model_path, envs.dims.rows)?;
-    if pcfg.feat_dim != envs.dims.feat {
-        anyhow::bail!(
-            "{}: the policy reads {} features per row, but the environment gives {}",
-            model_path.display(),
-            pcfg.feat_dim,
-            envs.dims.feat
-        );
-    }
     let device = crate::backend::device();
-    let policy = Policy::from_tensors(&pcfg, &tensors, &device)
-        .with_context(|| format!("{}", model_path.display()))?;
+    let policy = crate::cli::load_run_policy(run_dir, &envs.dims, &device)?;
     let c = compare_smac(&policy, cfg, episodes, seed0, setup, &device)?;
     print!("{c}");
     let mut suffix = setup

@@ -52,19 +52,24 @@ pub fn view_for(cfg: &TrainConfig, ov: &EvalOverrides) -> ObsView {
     v
 }
 
+/// The [`make_env`] options of the run's environment under `ov`.
+pub fn env_options(cfg: &TrainConfig, ov: &EvalOverrides) -> EnvOptions {
+    EnvOptions {
+        n_agents: ov.agents.or(cfg.agents),
+        tag_shaping: cfg.tag_shaping,
+        smac_enemy_ids: cfg.smac_enemy_ids.then_some(true),
+        smac_opponent: ov.smac_opponent.or(cfg.smac_opponent),
+        ..EnvOptions::default()
+    }
+}
+
 /// `n` copies of the run's environment, with its view set.
 pub fn build_envs(
     cfg: &TrainConfig,
     ov: &EvalOverrides,
     n: usize,
 ) -> Result<EnvBatch, agtrl_env::EnvError> {
-    let opts = EnvOptions {
-        n_agents: ov.agents.or(cfg.agents),
-        tag_shaping: cfg.tag_shaping,
-        smac_enemy_ids: cfg.smac_enemy_ids.then_some(true),
-        smac_opponent: ov.smac_opponent.or(cfg.smac_opponent),
-        ..EnvOptions::default()
-    };
+    let opts = env_options(cfg, ov);
     let view = view_for(cfg, ov);
     let mut envs: Vec<Box<dyn MultiAgentEnv + Send>> = Vec::with_capacity(n);
     for _ in 0..n.max(1) {

@@ -93,6 +93,13 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
 }
 
 fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
+    Ok(Box::new(make_smac_env(scenario, opts)?))
+}
+
+/// The SMAC map `scenario` (without the `smac:` prefix) as the concrete [`SmacEnv`](crate::smac::SmacEnv),
+/// for callers that need its battle (scripted teachers); [`make_env`]`("smac:<scenario>")`
+/// boxes exactly this. Options a SMAC map fixes are refused, as there.
+pub fn make_smac_env(scenario: &str, opts: &EnvOptions) -> Result<crate::smac::SmacEnv, EnvError> {
     // The SMAC maps fix their teams and limits; refuse options that would be ignored.
     let ignored = [
         ("n_agents", opts.n_agents.is_some()),
@@ -116,5 +123,5 @@ fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv 
     if let Some(on) = opts.smac_enemy_ids {
         env.set_enemy_ids(on)?;
     }
-    Ok(Box::new(env))
+    Ok(env)
 }
