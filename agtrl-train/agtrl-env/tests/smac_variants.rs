@@ -116,6 +116,18 @@ impl SmacPolicy for Hold {
     }
 }
 
+/// One row of the printed tables: name, win rate (wins/episodes), return, mean steps.
+fn table_row(name: &str, s: &WinStats) -> String {
+    format!(
+        "| {name} | {:.3} ({}/{}) | {:.2} | {:.1} |",
+        s.win_rate(),
+        s.wins,
+        s.episodes,
+        s.mean_return,
+        s.mean_steps
+    )
+}
+
 fn run(policy: &mut dyn SmacPolicy) -> WinStats {
     let sc = Scenario::by_name("5m_vs_6m").unwrap();
     evaluate(sc, SmacConfig::default(), policy, 200, 1000).unwrap()
@@ -180,14 +192,7 @@ fn variant_table() {
     rows.push(("hold the ground".into(), Box::new(Hold)));
     for (name, mut p) in rows {
         let s = run(p.as_mut());
-        println!(
-            "| {name} | {:.3} ({}/{}) | {:.2} | {:.1} |",
-            s.win_rate(),
-            s.wins,
-            s.episodes,
-            s.mean_return,
-            s.mean_steps
-        );
+        println!("{}", table_row(&name, &s));
     }
 }
 
@@ -198,12 +203,8 @@ fn planner_table(blind: bool, name: &str) {
         let mut p = Planner::new(k, blind, 7);
         let s = evaluate(sc, SmacConfig::default(), &mut p, 200, 1000).unwrap();
         println!(
-            "| {name}, {k} candidates per step | {:.3} ({}/{}) | {:.2} | {:.1} |",
-            s.win_rate(),
-            s.wins,
-            s.episodes,
-            s.mean_return,
-            s.mean_steps
+            "{}",
+            table_row(&format!("{name}, {k} candidates per step"), &s)
         );
     }
 }
@@ -291,14 +292,7 @@ fn nearest_variant_table() {
     }
     for (name, mut p) in rows {
         let s = evaluate(sc, nearest(), p.as_mut(), 200, 1000).unwrap();
-        println!(
-            "| {name} | {:.3} ({}/{}) | {:.2} | {:.1} |",
-            s.win_rate(),
-            s.wins,
-            s.episodes,
-            s.mean_return,
-            s.mean_steps
-        );
+        println!("{}", table_row(&name, &s));
     }
 }
 
