@@ -1,14 +1,10 @@
 # timeout: 900
-# agtrl-env: the trace-replay CLI on every mpe2 trace (shared fixtures + the generated ones
+# agtrl-env: the trace-replay CLI on every mpe2 trace (recorded fixtures + the generated ones
 # in agtrl-train/agtrl-env/tests/traces), and proof that it exits non-zero on a deviating
 # or malformed trace. (The same replays also run as tests in `cargo test --workspace`;
 # this step checks the binary and its exit codes.)
 set -euo pipefail
-fixtures=../shared/fixtures/mpe
-if [ ! -d "$fixtures" ]; then
-    echo "ERROR: $fixtures is missing (CI must put shared/ beside the clone)" >&2
-    exit 1
-fi
+fixtures=agtrl-train/agtrl-env/tests/fixtures/mpe
 cargo build --release -p agtrl-env --bin agtrl-replay-trace
 bin="${CARGO_TARGET_DIR:-target}/release/agtrl-replay-trace"
 "$bin" "$fixtures" agtrl-train/agtrl-env/tests/traces

@@ -2,11 +2,7 @@
 # agtrl-train: a tiny `agtrl train` + `eval` + `plot` + `replay-trace` in release, with
 # bounded time; checks the run folder's files and the exit codes of bad input.
 set -euo pipefail
-fixtures=../shared/fixtures/mpe
-if [ ! -d "$fixtures" ]; then
-    echo "ERROR: $fixtures is missing (CI must put shared/ beside the clone)" >&2
-    exit 1
-fi
+fixtures=agtrl-train/agtrl-env/tests/fixtures/mpe
 # The binary `cargo test --workspace --release` (step 20) already built: a per-package
 # `cargo build` resolves features differently (dev-dependencies) and would rebuild burn.
 cargo test --workspace --release --no-run

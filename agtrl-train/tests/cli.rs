@@ -323,13 +323,8 @@ fn nan_loss_stops_with_a_message() {
 
 #[test]
 fn replay_trace_on_the_mpe_fixtures() {
-    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/mpe");
-    // The mpe2 traces live beside the clone (`../shared`), as for agtrl-env's own tests.
-    assert!(
-        fixtures.exists(),
-        "{} is missing (CI must put shared/ beside the clone)",
-        fixtures.display()
-    );
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("agtrl-env/tests/fixtures/mpe");
+    assert!(fixtures.exists(), "{} is missing", fixtures.display());
     let r = agtrl(&["replay-trace", fixtures.to_str().unwrap()]);
     assert!(r.status.success(), "{}", stderr(&r));
     assert!(String::from_utf8_lossy(&r.stdout).contains("7 trace(s), 0 failed"));

@@ -1,14 +1,14 @@
-//! Replay every mpe2 trace — the shared fixtures and the ones generated into
+//! Replay every mpe2 trace — the recorded mpe2 fixtures (`tests/fixtures/mpe/`) and the ones generated into
 //! `tests/traces/` with the fixtures' `gen.py` — and require ≤ 1e-9 everywhere.
 
 use std::path::{Path, PathBuf};
 
 use agtrl_env::trace::{TOLERANCE, json_files_in, replay_file, replay_files};
 
-/// `../shared/fixtures/mpe` seen from the repository root (CI puts `shared/` beside the
-/// clone). Missing fixtures fail the test: they are the proof of fidelity.
-fn shared_fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/mpe")
+/// The recorded mpe2 traces (`tests/fixtures/mpe/`, made by the `gen.py` kept beside them).
+/// Missing fixtures fail the test: they are the proof of fidelity.
+fn recorded_fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mpe")
 }
 
 fn generated() -> PathBuf {
@@ -43,8 +43,8 @@ fn check_dir(dir: &Path, min_files: usize) {
 }
 
 #[test]
-fn shared_fixtures_replay_exactly() {
-    check_dir(&shared_fixtures(), 7);
+fn recorded_fixtures_replay_exactly() {
+    check_dir(&recorded_fixtures(), 7);
 }
 
 #[test]
@@ -80,7 +80,7 @@ fn generated_traces_cover_more_sizes() {
 /// replay deviates far beyond the tolerance (the check has teeth).
 #[test]
 fn a_corrupted_trace_is_reported() {
-    let src = shared_fixtures().join("simple_spread_N3_seed2.json");
+    let src = recorded_fixtures().join("simple_spread_N3_seed2.json");
     let text = std::fs::read_to_string(&src).expect("fixture present");
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let a = &mut v["steps"][3]["actions"][0];
@@ -99,7 +99,7 @@ fn a_corrupted_trace_is_reported() {
 
 #[test]
 fn malformed_traces_are_errors_not_panics() {
-    let src = shared_fixtures().join("simple_tag_g1_a3_o2_seed1.json");
+    let src = recorded_fixtures().join("simple_tag_g1_a3_o2_seed1.json");
     let text = std::fs::read_to_string(&src).expect("fixture present");
     let dir = std::env::temp_dir().join(format!("agtrl-env-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
