@@ -137,6 +137,45 @@ pub struct PpoConfig {
     pub value_norm: bool,
     /// Linearly decay the learning rate to 0 over the run.
     pub lr_decay: bool,
+    /// How GAE treats an episode that ends by the time limit (see [`Truncation`]).
+    /// Run folders written before the field existed read as [`Truncation::Terminal`], the
+    /// behaviour they were trained with.
+    #[serde(default = "Truncation::legacy")]
+    pub truncation: Truncation,
+}
+
+/// How an episode end by the time limit (`truncated`, PettingZoo's convention) enters the
+/// returns. A task end (`terminated`: SMAC's battle decided) always cuts them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Truncation {
+    /// Bootstrap: the last step's target is `r + γ V(o_{T+1})`, with the critic's value of
+    /// the observation after the last step (before the reset), and the advantage recursion
+    /// is cut there (the next step belongs to a new episode).
+    Bootstrap,
+    /// Treat it as a terminal state: the target is `r` alone.
+    Terminal,
+}
+
+impl Truncation {
+    /// The CLI names, in order.
+    pub const NAMES: [&'static str; 2] = ["bootstrap", "terminal"];
+
+    /// Parses a CLI name; the error lists the valid names.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "bootstrap" => Ok(Truncation::Bootstrap),
+            "terminal" => Ok(Truncation::Terminal),
+            _ => Err(format!(
+                "unknown truncation `{s}`; valid: {}",
+                Self::NAMES.join(", ")
+            )),
+        }
+    }
+
+    fn legacy() -> Self {
+        Truncation::Terminal
+    }
 }
 
 impl Default for PpoConfig {
@@ -160,6 +199,7 @@ impl Default for PpoConfig {
             head_gain: 0.01,
             value_norm: true,
             lr_decay: true,
+            truncation: Truncation::Bootstrap,
         }
     }
 }

@@ -55,8 +55,11 @@ pub struct EnvBatch {
 pub struct StepReport {
     /// Per sample (`E·N`): reward.
     pub rewards: Vec<f32>,
-    /// Per sample: the episode ended with this step.
+    /// Per sample: the episode ended with this step (terminated or truncated).
     pub done: Vec<bool>,
+    /// Per sample: the episode ended with this step by the task itself (not the time
+    /// limit), so nothing follows it to bootstrap from.
+    pub terminated: Vec<bool>,
     /// Metrics of the episodes that ended with this step.
     pub finished: Vec<EpisodeMetrics>,
 }
@@ -142,11 +145,8 @@ impl EnvBatch {
         out.avail.resize(b * d.actions, false);
         out.critic.resize(b * d.critic, 0.0);
         for (e, env) in self.envs.iter_mut().enumerate() {
-            let spec = env.spec();
-            let n = spec.n_agents;
+            let n = env.spec().n_agents;
             let per_env_rows = n * d.rows * d.feat;
-            let state_dim = spec.state_dim;
-            let limit = spec.episode_limit.max(1) as f32;
             if self.graph {
                 let rows = &mut self.scratch_rows[..per_env_rows];
                 let allow = &mut self.scratch_allow[..n * d.rows];
@@ -169,18 +169,25 @@ impl EnvBatch {
             env.avail_actions(&mut self.scratch_avail)?;
             out.avail[e * n * d.actions..(e + 1) * n * d.actions]
                 .copy_from_slice(&self.scratch_avail);
-            env.state(&mut self.scratch_state)?;
-            let t = env.t() as f32 / limit;
-            for a in 0..n {
-                let c = &mut out.critic[(e * n + a) * d.critic..(e * n + a + 1) * d.critic];
-                c[..state_dim].copy_from_slice(&self.scratch_state);
-                for (j, v) in c[state_dim..state_dim + n].iter_mut().enumerate() {
-                    *v = if j == a { 1.0 } else { 0.0 };
-                }
-                c[state_dim + n] = t;
-            }
+            critic_inputs(
+                env.as_ref(),
+                &mut self.scratch_state,
+                &mut out.critic[e * n * d.critic..(e + 1) * n * d.critic],
+            )?;
         }
         Ok(())
+    }
+
+    /// The centralised critic's inputs of environment `i`'s agents (`N · critic` floats,
+    /// the layout of [`ObsBatch::critic`]) in its current state — after the last step of an
+    /// episode and before its reset, that is the observation a truncated episode
+    /// bootstraps from.
+    pub fn critic_obs(&mut self, i: usize, out: &mut [f32]) -> Result<(), EnvError> {
+        let env = self.envs.get(i).ok_or(EnvError::InvalidParam {
+            name: "env",
+            reason: format!("no environment copy {i} of {}", self.envs.len()),
+        })?;
+        critic_inputs(env.as_ref(), &mut self.scratch_state, out)
     }
 
     /// Steps every environment with its agents' slice of `actions` (`E·N`). Environments
@@ -189,12 +196,16 @@ impl EnvBatch {
         let n = self.dims.agents;
         report.rewards.clear();
         report.done.clear();
+        report.terminated.clear();
         report.finished.clear();
         for (e, env) in self.envs.iter_mut().enumerate() {
             let status = env.step_into(&actions[e * n..(e + 1) * n], &mut self.rewards)?;
             report.rewards.extend_from_slice(&self.rewards);
             let done = status.done();
             report.done.extend(std::iter::repeat_n(done, n));
+            report
+                .terminated
+                .extend(std::iter::repeat_n(status.terminated, n));
             if done {
                 report.finished.push(env.episode_metrics());
             }
@@ -206,6 +217,29 @@ impl EnvBatch {
     pub fn is_done(&self, i: usize) -> bool {
         self.envs.get(i).is_some_and(|e| e.is_done())
     }
+}
+
+/// Writes one environment's critic inputs: per agent the global state, the agent's one-hot
+/// id and the episode's progress `t / limit`.
+fn critic_inputs(
+    env: &(dyn MultiAgentEnv + Send),
+    state: &mut [f32],
+    out: &mut [f32],
+) -> Result<(), EnvError> {
+    let spec = env.spec();
+    let (n, state_dim) = (spec.n_agents, spec.state_dim);
+    let width = state_dim + n + 1;
+    agtrl_env::env::check_len("critic inputs", out.len(), n * width)?;
+    env.state(state)?;
+    let t = env.t() as f32 / spec.episode_limit.max(1) as f32;
+    for (a, c) in out.chunks_exact_mut(width).enumerate() {
+        c[..state_dim].copy_from_slice(state);
+        for (j, v) in c[state_dim..state_dim + n].iter_mut().enumerate() {
+            *v = if j == a { 1.0 } else { 0.0 };
+        }
+        c[state_dim + n] = t;
+    }
+    Ok(())
 }
 
 /// Host rows/allow → tensors `[B, R, D]`, `[B, R, R]`.

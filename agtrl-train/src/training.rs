@@ -20,7 +20,7 @@ use burn::tensor::activation::log_softmax;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::config::PpoConfig;
+use crate::config::{PpoConfig, Truncation};
 use crate::data::{Dims, EnvBatch, ObsBatch, StepReport, mat_tensor, obs_tensors, to_vec};
 use crate::model::{
     ActorCritic, Critic, NamedTensor, Policy, PolicyConfig, SplitMix, critic_names, init_tensors,
@@ -163,7 +163,12 @@ impl RunningStats {
         self.m2 += m2 + delta * delta * self.count * n / tot;
         self.count = tot;
     }
-    /// Standard deviation (≥ 1e-4; 1 before any data).
+    /// `(x − mean) / std` of each value, in f64.
+    pub fn normalize(&self, xs: &[f32]) -> Vec<f32> {
+        let (m, s) = (self.mean, self.std());
+        xs.iter().map(|&x| ((x as f64 - m) / s) as f32).collect()
+    }
+    /// Population standard deviation of everything seen (≥ 1e-4; 1 before two samples).
     pub fn std(&self) -> f64 {
         if self.count < 2.0 {
             1.0
@@ -225,6 +230,10 @@ struct Rollout {
     values: Vec<Vec<f32>>,
     rewards: Vec<Vec<f32>>,
     dones: Vec<Vec<bool>>,
+    terminated: Vec<Vec<bool>>,
+    /// Per step: the critic's value of the observation after a truncated episode's last
+    /// step (0 where no episode was truncated).
+    final_values: Vec<Vec<f32>>,
     last_values: Vec<f32>,
 }
 
@@ -378,6 +387,8 @@ impl Ppo {
             values: Vec::with_capacity(t_len),
             rewards: Vec::with_capacity(t_len),
             dones: Vec::with_capacity(t_len),
+            terminated: Vec::with_capacity(t_len),
+            final_values: Vec::with_capacity(t_len),
             last_values: Vec::new(),
         };
         let mut rng = SplitMix::new(self.state.rng);
@@ -424,6 +435,35 @@ impl Ppo {
                 .collect();
             let t2 = Instant::now();
             self.envs.step(&actions, &mut report)?;
+            let mut final_values = vec![0.0f32; b];
+            let mut t_final_fwd = 0.0;
+            if self.cfg.truncation == Truncation::Bootstrap {
+                // The observation after a truncated episode's last step, before its reset.
+                let n = d.agents;
+                let truncated: Vec<usize> = (0..self.envs.len())
+                    .filter(|&e| report.done[e * n] && !report.terminated[e * n])
+                    .collect();
+                if !truncated.is_empty() {
+                    let mut crit = vec![0.0f32; truncated.len() * n * d.critic];
+                    for (k, &e) in truncated.iter().enumerate() {
+                        self.envs
+                            .critic_obs(e, &mut crit[k * n * d.critic..(k + 1) * n * d.critic])?;
+                    }
+                    let t3 = Instant::now();
+                    let v = to_vec(inference.critic.forward(mat_tensor(
+                        crit,
+                        truncated.len() * n,
+                        d.critic,
+                        &inner,
+                    )));
+                    t_final_fwd = t3.elapsed().as_secs_f64();
+                    for (k, &e) in truncated.iter().enumerate() {
+                        for a in 0..n {
+                            final_values[e * n + a] = (v[k * n + a] as f64 * vstd + vmean) as f32;
+                        }
+                    }
+                }
+            }
             for m in &report.finished {
                 ret_sum += m.mean_agent_return();
                 n_ep += 1;
@@ -439,7 +479,8 @@ impl Ppo {
                     self.state.episodes[e] = k + 1;
                 }
             }
-            stats.t_env += t2.elapsed().as_secs_f64();
+            stats.t_env += t2.elapsed().as_secs_f64() - t_final_fwd;
+            stats.t_rollout_fwd += t_final_fwd;
             if self.calib.len() < 256 && self.policy_cfg.graph {
                 self.calib.push(sample_row(&obs, &d, self.calib.len() % b));
             }
@@ -449,6 +490,8 @@ impl Ppo {
             ro.values.push(values);
             ro.rewards.push(report.rewards.clone());
             ro.dones.push(report.done.clone());
+            ro.terminated.push(report.terminated.clone());
+            ro.final_values.push(final_values);
         }
         let t0 = Instant::now();
         let mut obs = ObsBatch::default();
@@ -506,16 +549,19 @@ fn sample_row(obs: &ObsBatch, d: &Dims, i: usize) -> (Vec<Vec<f32>>, Vec<Vec<boo
     (rows, allow)
 }
 
+/// PPO's gradient clipping: each parameter tensor's gradient is scaled down to L2 norm
+/// `max_grad_norm` when it is longer (burn's per-parameter `Norm` clipping); `None` when
+/// `max_grad_norm` is 0.
+pub fn grad_clipping(cfg: &PpoConfig) -> Option<GradientClippingConfig> {
+    (cfg.max_grad_norm > 0.0).then(|| GradientClippingConfig::Norm(cfg.max_grad_norm as f32))
+}
+
 fn make_optim(cfg: &PpoConfig) -> ModuleOptimizer {
     let mut adam = AdamConfig::new().with_epsilon(1e-5);
     if cfg.weight_decay > 0.0 {
         adam = adam.with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)));
     }
-    if cfg.max_grad_norm > 0.0 {
-        adam =
-            adam.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.max_grad_norm as f32)));
-    }
-    adam.init()
+    adam.with_grad_clipping(grad_clipping(cfg)).init()
 }
 
 fn build_model(
@@ -560,15 +606,135 @@ pub fn explained_variance(returns: &[f32], values: &[Vec<f32>]) -> f64 {
     }
 }
 
+/// Normalises advantages over the whole rollout in place: `(A − mean) / max(std, 1e-8)`,
+/// with the population standard deviation, in f64.
+pub fn normalize_advantages(adv: &mut [f32]) {
+    if adv.is_empty() {
+        return;
+    }
+    let n = adv.len() as f64;
+    let mean = adv.iter().map(|&x| x as f64).sum::<f64>() / n;
+    let std = (adv.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n)
+        .sqrt()
+        .max(1e-8);
+    for a in adv.iter_mut() {
+        *a = ((*a as f64 - mean) / std) as f32;
+    }
+}
+
+/// One minibatch of the PPO objective.
+///
+/// # Shapes
+/// `logits` `[M, A]` (the policy's action values), `unavail` `[M, A]` (true = unavailable:
+/// masked to −1e9 before the softmax), `actions` `[M, 1]`, every other tensor `[M]`.
+#[derive(Debug)]
+pub struct PpoBatch {
+    /// The policy's action values.
+    pub logits: Tensor<2>,
+    /// Unavailable actions.
+    pub unavail: Tensor<2, Bool>,
+    /// The actions taken.
+    pub actions: Tensor<2, Int>,
+    /// Their log-probabilities under the rollout policy.
+    pub old_logp: Tensor<1>,
+    /// Normalised advantages.
+    pub advantages: Tensor<1>,
+    /// The critic's values (normalised scale when value normalisation is on).
+    pub values: Tensor<1>,
+    /// The value targets (same scale as `values`).
+    pub targets: Tensor<1>,
+}
+
+/// The PPO losses of one minibatch (scalars as 1-element tensors).
+#[derive(Debug)]
+pub struct PpoLoss {
+    /// `policy + vf_coef · value − ent_coef · entropy`, what is minimised.
+    pub total: Tensor<1>,
+    /// `−mean(min(ρ A, clip(ρ, 1 − ε, 1 + ε) A))`, `ρ = exp(log π(a|o) − log π_old(a|o))`.
+    pub policy: Tensor<1>,
+    /// `mean((V − target)²)` (no value clipping).
+    pub value: Tensor<1>,
+    /// `mean(−Σ_a π log π)` of the masked policy.
+    pub entropy: Tensor<1>,
+    /// `log ρ` per sample `[M]`.
+    pub log_ratio: Tensor<1>,
+}
+
+/// PPO's clipped surrogate, value loss and entropy bonus for one minibatch.
+pub fn ppo_loss(batch: PpoBatch, clip: f64, vf_coef: f64, ent_coef: f64) -> PpoLoss {
+    let m = batch.old_logp.dims()[0];
+    let logp_all = log_softmax(batch.logits.mask_fill(batch.unavail, -1e9), 1);
+    let logp: Tensor<1> = logp_all.clone().gather(1, batch.actions).reshape([m]);
+    let log_ratio = logp - batch.old_logp;
+    let ratio = log_ratio.clone().exp();
+    let adv = batch.advantages;
+    let surr = (ratio.clone() * adv.clone()).min_pair(ratio.clamp(1.0 - clip, 1.0 + clip) * adv);
+    let policy = surr.mean().neg();
+    let entropy = (logp_all.clone().exp() * logp_all).sum_dim(1).mean().neg();
+    let value = (batch.values - batch.targets).powi_scalar(2).mean();
+    let total = policy.clone() + value.clone() * vf_coef - entropy.clone() * ent_coef;
+    PpoLoss {
+        total,
+        policy,
+        value,
+        entropy,
+        log_ratio,
+    }
+}
+
+/// `(approx KL(old‖new), clip fraction)` of a minibatch from its log-ratios: the KL
+/// estimator `mean((ρ − 1) − log ρ)` and the share of samples with `|ρ − 1| > ε`.
+pub fn ratio_stats(log_ratio: &[f32], clip: f64) -> (f64, f64) {
+    if log_ratio.is_empty() {
+        return (0.0, 0.0);
+    }
+    let m = log_ratio.len() as f64;
+    let (mut kl, mut clipped) = (0.0f64, 0usize);
+    for &l in log_ratio {
+        let r = l.exp();
+        kl += ((r - 1.0) - l) as f64;
+        if (r as f64 - 1.0).abs() > clip {
+            clipped += 1;
+        }
+    }
+    (kl / m, clipped as f64 / m)
+}
+
+/// The per-step inputs of [`gae`], time-major `[T][B]` (B samples per step: environment
+/// copies × agents).
+#[derive(Clone, Copy, Debug)]
+pub struct GaeInput<'a> {
+    /// `r_t`.
+    pub rewards: &'a [Vec<f32>],
+    /// `V(o_t)`.
+    pub values: &'a [Vec<f32>],
+    /// The episode ended with step `t`, by the task or by the time limit.
+    pub dones: &'a [Vec<bool>],
+    /// The episode ended with step `t` by the task: its target is `r_t` alone.
+    pub terminated: &'a [Vec<bool>],
+    /// `V(o_{t+1})` of the observation after step `t`, read where the episode was
+    /// truncated at `t` (done and not terminated); ignored elsewhere.
+    pub final_values: &'a [Vec<f32>],
+    /// `V` of the observation after the rollout's last step (episodes still running).
+    pub last: &'a [f32],
+}
+
 /// GAE(γ, λ) over a rollout: returns (advantages, returns), both `[T·B]` time-major.
-pub fn gae(
-    rewards: &[Vec<f32>],
-    values: &[Vec<f32>],
-    dones: &[Vec<bool>],
-    last: &[f32],
-    gamma: f64,
-    lambda: f64,
-) -> (Vec<f32>, Vec<f32>) {
+///
+/// `δ_t = r_t + γ V_next − V(o_t)` with `V_next` = 0 at a termination, the final
+/// observation's value at a truncation, `V(o_{t+1})` inside an episode and `last` after the
+/// rollout's last step; `A_t = δ_t + γλ A_{t+1}`, cut at every episode end; returns
+/// `A_t + V(o_t)`. Accumulated in f64. Passing `terminated = dones` treats every episode
+/// end as terminal ([`crate::config::Truncation::Terminal`]).
+pub fn gae(input: GaeInput<'_>, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+    let GaeInput {
+        rewards,
+        values,
+        dones,
+        terminated,
+        final_values,
+        last,
+    } = input;
     let t_len = rewards.len();
     let b = last.len();
     let mut adv = vec![0.0f32; t_len * b];
@@ -576,14 +742,20 @@ pub fn gae(
     for i in 0..b {
         let mut g = 0.0f64;
         for t in (0..t_len).rev() {
-            let nonterminal = if dones[t][i] { 0.0 } else { 1.0 };
-            let next_v = if t + 1 == t_len {
-                last[i]
+            let next_v = if dones[t][i] {
+                if terminated[t][i] {
+                    0.0
+                } else {
+                    final_values[t][i] as f64
+                }
+            } else if t + 1 == t_len {
+                last[i] as f64
             } else {
-                values[t + 1][i]
-            } as f64;
-            let delta = rewards[t][i] as f64 + gamma * next_v * nonterminal - values[t][i] as f64;
-            g = delta + gamma * lambda * nonterminal * g;
+                values[t + 1][i] as f64
+            };
+            let carry = if dones[t][i] { 0.0 } else { g };
+            let delta = rewards[t][i] as f64 + gamma * next_v - values[t][i] as f64;
+            g = delta + gamma * lambda * carry;
             adv[t * b + i] = g as f32;
             ret[t * b + i] = (g + values[t][i] as f64) as f32;
         }
@@ -598,28 +770,27 @@ impl Learner for Ppo {
         let d = self.envs.dims;
         let b = self.envs.batch();
         let t_len = ro.obs.len();
+        let terminated = match self.cfg.truncation {
+            Truncation::Bootstrap => &ro.terminated,
+            Truncation::Terminal => &ro.dones,
+        };
         let (mut adv, ret) = gae(
-            &ro.rewards,
-            &ro.values,
-            &ro.dones,
-            &ro.last_values,
+            GaeInput {
+                rewards: &ro.rewards,
+                values: &ro.values,
+                dones: &ro.dones,
+                terminated,
+                final_values: &ro.final_values,
+                last: &ro.last_values,
+            },
             self.cfg.gamma,
             self.cfg.lambda,
         );
         stats.explained_var = explained_variance(&ret, &ro.values);
-        // Advantage normalisation over the whole rollout.
-        let n = adv.len() as f64;
-        let mean = adv.iter().map(|&x| x as f64).sum::<f64>() / n;
-        let std = (adv.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n)
-            .sqrt()
-            .max(1e-8);
-        for a in adv.iter_mut() {
-            *a = ((*a as f64 - mean) / std) as f32;
-        }
+        normalize_advantages(&mut adv);
         let targets: Vec<f32> = if self.cfg.value_norm {
             self.state.value_stats.update(&ret);
-            let (m, s) = (self.state.value_stats.mean, self.state.value_stats.std());
-            ret.iter().map(|&r| ((r as f64 - m) / s) as f32).collect()
+            self.state.value_stats.normalize(&ret)
         } else {
             ret.clone()
         };
@@ -677,20 +848,29 @@ impl Learner for Ppo {
                 let t_t = Tensor::<1>::from_data(TensorData::new(t_mb, [m]), dev);
                 let crit = mat_tensor(crit, m, d.critic, dev);
                 let model = self.model.take().expect("model present");
-                let q = model.policy.forward(o, al).mask_fill(unavail, -1e9);
-                let logp_all = log_softmax(q, 1);
-                let logp: Tensor<1> = logp_all.clone().gather(1, acts).reshape([m]);
-                let log_ratio = logp - old;
-                let ratio = log_ratio.clone().exp();
-                let clip = self.cfg.clip;
-                let surr = (ratio.clone() * a_t.clone())
-                    .min_pair(ratio.clone().clamp(1.0 - clip, 1.0 + clip) * a_t);
-                let policy_loss = surr.mean().neg();
-                let entropy = (logp_all.clone().exp() * logp_all).sum_dim(1).mean().neg();
+                let q = model.policy.forward(o, al);
                 let v = model.critic.forward(crit);
-                let value_loss = (v - t_t).powi_scalar(2).mean();
-                let loss = policy_loss.clone() + value_loss.clone() * self.cfg.vf_coef
-                    - entropy.clone() * ent_coef;
+                let clip = self.cfg.clip;
+                let PpoLoss {
+                    total: loss,
+                    policy: policy_loss,
+                    value: value_loss,
+                    entropy,
+                    log_ratio,
+                } = ppo_loss(
+                    PpoBatch {
+                        logits: q,
+                        unavail,
+                        actions: acts,
+                        old_logp: old,
+                        advantages: a_t,
+                        values: v,
+                        targets: t_t,
+                    },
+                    clip,
+                    self.cfg.vf_coef,
+                    ent_coef,
+                );
                 let t1 = Instant::now();
                 stats.t_train_fwd += (t1 - t0).as_secs_f64();
                 let grads = loss.backward();
@@ -712,19 +892,9 @@ impl Learner for Ppo {
                         });
                     }
                 }
-                let lr_host = to_vec(log_ratio.inner());
-                let r_host: Vec<f32> = lr_host.iter().map(|x| x.exp()).collect();
-                kl += lr_host
-                    .iter()
-                    .zip(&r_host)
-                    .map(|(l, r)| ((r - 1.0) - l) as f64)
-                    .sum::<f64>()
-                    / m as f64;
-                cf += r_host
-                    .iter()
-                    .filter(|r| (**r as f64 - 1.0).abs() > clip)
-                    .count() as f64
-                    / m as f64;
+                let (k, c) = ratio_stats(&to_vec(log_ratio.inner()), clip);
+                kl += k;
+                cf += c;
                 pl += p as f64;
                 vl += vv as f64;
                 ent += e as f64;

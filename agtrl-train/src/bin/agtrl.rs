@@ -162,6 +162,10 @@ struct TrainArgs {
     /// Linear learning-rate decay over the run on or off.
     #[arg(long)]
     lr_decay: Option<bool>,
+    /// PPO: how an episode that ends by the time limit enters GAE: `bootstrap` (from the
+    /// critic's value of the observation after the last step) or `terminal`.
+    #[arg(long, value_parser = agtrl_train::config::Truncation::parse)]
+    truncation: Option<agtrl_train::config::Truncation>,
     /// Communication radius (default: the paper's for the env).
     #[arg(long)]
     radius: Option<f32>,
@@ -338,7 +342,16 @@ fn main() -> ExitCode {
             if let Some(v) = a.lr_decay {
                 p.lr_decay = v;
             }
+            if let Some(v) = a.truncation {
+                p.truncation = v;
+            }
             if cfg.algo.starts_with("vd") {
+                if a.truncation.is_some() {
+                    eprintln!(
+                        "error: --truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"
+                    );
+                    return ExitCode::FAILURE;
+                }
                 if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(&cfg.algo) {
                     cfg.vd.mixer = v.mixer;
                 }
