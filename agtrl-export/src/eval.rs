@@ -417,7 +417,7 @@ pub fn render_eval(rows: &[(&str, &EvalReport)], view: &str, seed: u64) -> Strin
     let mut out = String::new();
     let episodes = rows.first().map_or(0, |(_, r)| r.metrics.episodes);
     out.push_str(&format!(
-        "{view}\n{episodes} episodes, episode k reset with derive_seed({seed}, 0, k)\n\n"
+        "{view}\n{episodes} episodes, episode k reset with episode_seed({seed}, k)\n\n"
     ));
     let success = rows
         .first()
@@ -505,7 +505,7 @@ pub struct EnvArgs {
     /// Episodes to run.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
-    /// Episode seed base (episode k is reset with derive_seed(seed, 0, k)).
+    /// Episode seed base (episode k is reset with `agtrl_env::eval::episode_seed(seed, k)`, as `agtrl eval` does).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Independent communication-edge dropout probability.

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::config::TrainConfig;
 use crate::inference::{
-    EpisodeSeeds, EvalOverrides, EvalReport, build_envs, evaluate, evaluate_seeded,
+    EpisodeSeeds, EvalMetrics, EvalOverrides, build_envs, evaluate, evaluate_seeded,
 };
 use crate::model::Policy;
 use crate::run::{self, files};
@@ -218,14 +218,7 @@ pub(crate) fn drive<L: Learner>(
             &EvalOverrides::default(),
             cfg.final_eval_episodes.min(25),
         )?;
-        let report = evaluate(
-            &policy,
-            &mut envs,
-            cfg.final_eval_episodes,
-            1,
-            &device,
-            &cfg.env,
-        )?;
+        let report = evaluate(&policy, &mut envs, cfg.final_eval_episodes, 1, &device)?;
         print_report(out, &EvalOverrides::default(), &report);
         write_eval(
             &out.join(files::EVAL),
@@ -243,10 +236,10 @@ struct EvalJson<'a> {
     run: String,
     overrides: &'a EvalOverrides,
     #[serde(flatten)]
-    report: &'a EvalReport,
+    report: &'a EvalMetrics,
 }
 
-fn write_eval(path: &Path, run: &Path, ov: &EvalOverrides, r: &EvalReport) -> anyhow::Result<()> {
+fn write_eval(path: &Path, run: &Path, ov: &EvalOverrides, r: &EvalMetrics) -> anyhow::Result<()> {
     let j = EvalJson {
         run: run.display().to_string(),
         overrides: ov,
@@ -257,7 +250,7 @@ fn write_eval(path: &Path, run: &Path, ov: &EvalOverrides, r: &EvalReport) -> an
     Ok(())
 }
 
-fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalReport) {
+fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
     let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
     println!("{:<28} {}", "run", run.display());
     println!(
@@ -340,7 +333,7 @@ pub fn eval(
         Some(s) => EpisodeSeeds::Consecutive(s),
         None => EpisodeSeeds::Derived(seed),
     };
-    let report = evaluate_seeded(&policy, &mut envs, episodes, seeds, &device, &cfg.env)?;
+    let report = evaluate_seeded(&policy, &mut envs, episodes, seeds, &device)?;
     print_report(run_dir, ov, &report);
     let path = match json {
         Some(p) => p.to_path_buf(),

@@ -12,8 +12,9 @@
 //! to scripted focus fire, retreat, random and stop, against the run's opponent or
 //! `--smac-opponent`.
 
+use agtrl_env::eval::EvalMetrics;
 use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
-use agtrl_env::policy::{Scores, ScriptedKind, ScriptedPolicy, evaluate};
+use agtrl_env::policy::{ScriptedKind, ScriptedPolicy, evaluate};
 use agtrl_env::{EnvError, MultiAgentEnv};
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
@@ -74,7 +75,7 @@ pub fn evaluate_policy(
     episodes: usize,
     seed0: u64,
     device: &Device,
-) -> Result<Scores, EnvError> {
+) -> Result<EvalMetrics, EnvError> {
     let proto = mpe_env(cfg)?;
     let spec = proto.spec().clone();
     let graph = !cfg.has(Ablation::NoGraph);
@@ -92,12 +93,7 @@ pub fn evaluate_policy(
         agents: n,
     };
     let batch = 50usize;
-    let mut s = Scores {
-        episodes,
-        ..Scores::default()
-    };
-    let (mut pol, mut col, mut cap_ep, mut cap) = (0.0, 0.0, 0.0, 0.0);
-    let (mut spread, mut tag) = (false, false);
+    let mut finished = Vec::with_capacity(episodes);
     let mut rows = vec![0.0f32; n * r * d];
     let mut bits = vec![0u64; n * r];
     let mut avail = vec![true; n * na];
@@ -151,61 +147,27 @@ pub fn evaluate_policy(
                 e.step_into(&acts, &mut rew)?;
             }
         }
-        for e in &envs {
-            let m = e.episode_metrics();
-            s.agent_return += m.mean_agent_return();
-            if let (Some(p), Some(c)) = (m.pol, m.collisions) {
-                spread = true;
-                pol += p;
-                col += c as f64;
-            }
-            if let Some(c) = m.captures {
-                tag = true;
-                cap += c as f64;
-                cap_ep += if c > 0 { 1.0 } else { 0.0 };
-            }
-        }
+        finished.extend(envs.iter().map(|e| e.episode_metrics()));
         first += k;
     }
-    let kf = episodes.max(1) as f64;
-    s.agent_return /= kf;
-    if spread {
-        s.pol = Some(pol / kf);
-        s.collisions = Some(col / kf);
-    }
-    if tag {
-        s.capture_rate = Some(cap_ep / kf);
-        s.captures = Some(cap / kf);
-    }
-    Ok(s)
+    Ok(EvalMetrics::from_episodes(&spec, &finished))
 }
 
-/// One row of the comparison.
+/// One row of the comparison: a policy and its metrics on the comparison's episodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     /// `trained` or the scripted policy's name.
     pub policy: String,
-    /// Mean per-agent (unshaped) return.
-    pub agent_return: f64,
-    /// Spread: POL.
-    pub pol: Option<f64>,
-    /// Spread: colliding pairs per episode.
-    pub collisions: Option<f64>,
-    /// Tag: share of episodes with at least one capture.
-    pub capture_rate: Option<f64>,
-    /// Tag: contacts per episode.
-    pub captures: Option<f64>,
+    /// What it scored (unshaped rewards).
+    #[serde(flatten)]
+    pub metrics: EvalMetrics,
 }
 
 impl Row {
-    fn new(policy: &str, s: &Scores) -> Self {
+    fn new(policy: &str, metrics: EvalMetrics) -> Self {
         Row {
             policy: policy.into(),
-            agent_return: s.agent_return,
-            pol: s.pol,
-            collisions: s.collisions,
-            capture_rate: s.capture_rate,
-            captures: s.captures,
+            metrics,
         }
     }
 }
@@ -234,12 +196,12 @@ pub fn compare(
 ) -> Result<Comparison, EnvError> {
     let mut rows = vec![Row::new(
         "trained",
-        &evaluate_policy(policy, cfg, episodes, seed0, device)?,
+        evaluate_policy(policy, cfg, episodes, seed0, device)?,
     )];
     for kind in scripted_kinds(&cfg.env) {
         let mut env = mpe_env(cfg)?;
         let s = evaluate(&mut env, &mut ScriptedPolicy::new(kind, 1), episodes, seed0)?;
-        rows.push(Row::new(kind.name(), &s));
+        rows.push(Row::new(kind.name(), s));
     }
     Ok(Comparison {
         env: cfg.env.clone(),
@@ -259,23 +221,27 @@ impl std::fmt::Display for Comparison {
             self.seed0,
             self.seed0 + self.episodes as u64 - 1
         )?;
+        let success = self
+            .rows
+            .first()
+            .map_or("success", |r| r.metrics.success_name.as_str());
         writeln!(
             f,
-            "| {} | policy | per-agent return | POL | collisions/ep | capture rate | captures/ep |",
+            "| {} | policy | per-agent return | {success} | collisions/ep | captures/ep |",
             self.env
         )?;
-        writeln!(f, "|---|---|---|---|---|---|---|")?;
+        writeln!(f, "|---|---|---|---|---|---|")?;
         for r in &self.rows {
+            let m = &r.metrics;
             writeln!(
                 f,
-                "| {} | {} | {:.2} | {} | {} | {} | {} |",
+                "| {} | {} | {:.2} | {:.3} | {} | {} |",
                 self.env,
                 r.policy,
-                r.agent_return,
-                o(r.pol),
-                o(r.collisions),
-                o(r.capture_rate),
-                o(r.captures)
+                m.mean_return,
+                m.success,
+                o(m.collisions_per_episode),
+                o(m.captures_per_episode)
             )?;
         }
         Ok(())
@@ -358,7 +324,6 @@ pub fn compare_smac(
         episodes,
         crate::inference::EpisodeSeeds::Consecutive(seed0),
         device,
-        &cfg.env,
     )?;
     let mut rows = vec![SmacRow {
         policy: "trained".into(),

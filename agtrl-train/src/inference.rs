@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Ablation, TrainConfig};
 use crate::data::{EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
 use crate::model::Policy;
-use crate::training::reset_seed;
+
+pub use agtrl_env::eval::EvalMetrics;
 
 /// The paper's communication radius per environment (Spread 1.0, Predator-Prey 2.0, SMAC 15).
 pub fn default_radius(env: &str) -> f32 {
@@ -83,40 +84,11 @@ pub fn build_envs(
     EnvBatch::new(envs, !cfg.has(Ablation::NoGraph))
 }
 
-/// Results of a greedy evaluation.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EvalReport {
-    /// Episodes run.
-    pub episodes: usize,
-    /// Mean per-agent return.
-    pub mean_return: f64,
-    /// Standard deviation of the per-episode mean per-agent return.
-    pub std_return: f64,
-    /// Mean success: POL (Spread), capture success rate (tag), win rate (SMAC).
-    pub success: f64,
-    /// Name of the success metric.
-    pub success_name: String,
-    /// Spread: collisions per episode.
-    pub collisions_per_episode: Option<f64>,
-    /// Tag: captures per episode.
-    pub captures_per_episode: Option<f64>,
-}
-
-/// Name of the headline metric of an environment.
-pub fn success_name(env: &str) -> &'static str {
-    if env == "spread" {
-        "POL"
-    } else if env == "tag" {
-        "capture rate"
-    } else {
-        "win rate"
-    }
-}
-
 /// How evaluation episode k is reset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EpisodeSeeds {
-    /// A seed derived from this seed, the copy and k (`agtrl eval --seed`).
+    /// [`agtrl_env::eval::episode_seed`]`(seed, k)` (`agtrl eval --seed`, the protocol
+    /// `agtrl-export eval` shares).
     Derived(u64),
     /// Seed `start + k`: agtrl-env's scripted win-rate protocol
     /// (`agtrl_env::smac::evaluate`, seeds 1000..1200), so a trained policy plays exactly
@@ -125,33 +97,26 @@ pub enum EpisodeSeeds {
 }
 
 impl EpisodeSeeds {
-    /// The reset seed of episode `k`, run on copy `env`.
-    pub fn seed(self, env: usize, k: u64) -> u64 {
+    /// The reset seed of episode `k` (whichever copy runs it).
+    pub fn seed(self, k: u64) -> u64 {
         match self {
-            EpisodeSeeds::Derived(s) => reset_seed(s ^ 0xE7A1, env, k),
+            EpisodeSeeds::Derived(s) => agtrl_env::eval::episode_seed(s, k),
             EpisodeSeeds::Consecutive(start) => start.wrapping_add(k),
         }
     }
 }
 
 /// Runs `episodes` greedy (argmax Q over available actions) episodes of `policy` on `envs`,
-/// episode k reset with a seed derived from `seed` and k. Deterministic.
+/// episode k reset with [`agtrl_env::eval::episode_seed`]`(seed, k)`. Deterministic, and
+/// the same for any number of copies in `envs`.
 pub fn evaluate(
     policy: &Policy,
     envs: &mut EnvBatch,
     episodes: usize,
     seed: u64,
     device: &Device,
-    env_name: &str,
-) -> Result<EvalReport, agtrl_env::EnvError> {
-    evaluate_seeded(
-        policy,
-        envs,
-        episodes,
-        EpisodeSeeds::Derived(seed),
-        device,
-        env_name,
-    )
+) -> Result<EvalMetrics, agtrl_env::EnvError> {
+    evaluate_seeded(policy, envs, episodes, EpisodeSeeds::Derived(seed), device)
 }
 
 /// [`evaluate`] with the episodes' reset seeds chosen by `seeds`.
@@ -161,25 +126,23 @@ pub fn evaluate_seeded(
     episodes: usize,
     seeds: EpisodeSeeds,
     device: &Device,
-    env_name: &str,
-) -> Result<EvalReport, agtrl_env::EnvError> {
+) -> Result<EvalMetrics, agtrl_env::EnvError> {
     let d = envs.dims;
     let n_envs = envs.len();
     let mut next = 0usize;
-    let mut active = vec![false; n_envs];
-    for (e, a) in active.iter_mut().enumerate() {
+    // `running[e]`: the episode index copy `e` plays, if any.
+    let mut running: Vec<Option<usize>> = vec![None; n_envs];
+    for (e, slot) in running.iter_mut().enumerate() {
         if next < episodes {
-            envs.reset(e, seeds.seed(e, next as u64));
+            envs.reset(e, seeds.seed(next as u64));
+            *slot = Some(next);
             next += 1;
-            *a = true;
         }
     }
-    let mut rets = Vec::new();
-    let (mut succ, mut coll, mut capt) = (0.0, 0.0, 0.0);
-    let (mut has_coll, mut has_capt) = (false, false);
+    let mut finished: Vec<Option<agtrl_env::EpisodeMetrics>> = vec![None; episodes];
     let mut obs = ObsBatch::default();
     let mut report = StepReport::default();
-    while active.iter().any(|&a| a) {
+    while running.iter().any(Option::is_some) {
         envs.observe(&mut obs)?;
         let b = envs.batch();
         let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, &d, device);
@@ -201,43 +164,26 @@ pub fn evaluate_seeded(
         // Finished-but-inactive environments would error on step; keep them reset and
         // ignore their results.
         envs.step(&actions, &mut report)?;
-        for (e, act) in active.iter_mut().enumerate() {
+        for (e, slot) in running.iter_mut().enumerate() {
             if !envs.is_done(e) {
                 continue;
             }
-            if *act {
-                let m = envs.env(e).map(|x| x.episode_metrics()).unwrap_or_default();
-                rets.push(m.mean_agent_return());
-                succ += m.success().unwrap_or(0.0);
-                if let Some(c) = m.collisions {
-                    coll += c as f64;
-                    has_coll = true;
-                }
-                if let Some(c) = m.captures {
-                    capt += c as f64;
-                    has_capt = true;
-                }
+            if let Some(k) = slot.take() {
+                finished[k] = envs.env(e).map(|x| x.episode_metrics());
             }
             if next < episodes {
-                envs.reset(e, seeds.seed(e, next as u64));
+                envs.reset(e, seeds.seed(next as u64));
+                *slot = Some(next);
                 next += 1;
-                *act = true;
             } else {
-                envs.reset(e, seeds.seed(e, u64::MAX));
-                *act = false;
+                envs.reset(e, seeds.seed(u64::MAX));
             }
         }
     }
-    let n = rets.len().max(1) as f64;
-    let mean = rets.iter().sum::<f64>() / n;
-    let std = (rets.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-    Ok(EvalReport {
-        episodes: rets.len(),
-        mean_return: mean,
-        std_return: std,
-        success: succ / n,
-        success_name: success_name(env_name).to_string(),
-        collisions_per_episode: has_coll.then_some(coll / n),
-        captures_per_episode: has_capt.then_some(capt / n),
+    let finished: Vec<agtrl_env::EpisodeMetrics> = finished.into_iter().flatten().collect();
+    let spec = envs.env(0).map(|x| x.spec().clone());
+    Ok(match spec {
+        Some(spec) => EvalMetrics::from_episodes(&spec, &finished),
+        None => EvalMetrics::default(),
     })
 }

@@ -51,19 +51,18 @@ fn ok(o: &Output) {
 }
 
 #[test]
-fn consecutive_seeds_are_start_plus_k_and_derived_ones_are_unchanged() {
+fn consecutive_seeds_are_start_plus_k_and_derived_ones_the_shared_protocol() {
     let s = EpisodeSeeds::Consecutive(1000);
-    assert_eq!(s.seed(0, 0), 1000);
-    assert_eq!(s.seed(7, 0), 1000, "the copy does not matter");
-    assert_eq!(s.seed(3, 199), 1199);
-    // `agtrl eval --seed` keeps its derived seeds (copy- and episode-dependent).
+    assert_eq!(s.seed(0), 1000);
+    assert_eq!(s.seed(199), 1199);
+    // `agtrl eval --seed` uses the evaluation protocol `agtrl-export eval` shares.
     let d = EpisodeSeeds::Derived(1);
+    assert_eq!(d.seed(5), agtrl_env::eval::episode_seed(1, 5));
     assert_eq!(
-        d.seed(2, 5),
-        agtrl_train::training::reset_seed(1 ^ 0xE7A1, 2, 5)
+        agtrl_env::eval::episode_seed(1, 5),
+        agtrl_env::vec_env::derive_seed(1, 0, 5)
     );
-    assert_ne!(d.seed(0, 0), d.seed(1, 0));
-    assert_ne!(d.seed(0, 0), d.seed(0, 1));
+    assert_ne!(d.seed(0), d.seed(1));
 }
 
 /// The environment `agtrl` builds, reset with START + k, is the battle the scripted
@@ -73,7 +72,7 @@ fn smac_env_reset_with_the_protocol_seed_is_the_scripted_battle() {
     let mut env = SmacEnv::new("5m_vs_6m", SmacConfig::default()).unwrap();
     let mut scripted = Battle::by_name("5m_vs_6m", SmacConfig::default(), 0).unwrap();
     for k in [0u64, 1, 57, 199] {
-        let seed = EpisodeSeeds::Consecutive(1000).seed(0, k);
+        let seed = EpisodeSeeds::Consecutive(1000).seed(k);
         env.reset(seed);
         scripted.reset(1000 + k);
         assert_eq!(env.battle().units(), scripted.units(), "episode {k}");

@@ -146,23 +146,27 @@ fn comparison_uses_the_scripted_protocol() {
         0,
     )
     .unwrap();
-    assert_eq!(c.rows[3].capture_rate, chase.capture_rate);
-    assert_eq!(c.rows[3].agent_return, chase.agent_return);
+    assert_eq!(c.rows[3].metrics, chase);
     let t = evaluate_policy(&p, &cfg, 60, 0, &dev).unwrap();
-    assert_eq!(t.capture_rate, c.rows[0].capture_rate);
+    assert_eq!(t, c.rows[0].metrics);
+    assert_eq!(t.success_name, "capture rate");
     assert_eq!(t.episodes, 60);
-    let cr = t.capture_rate.unwrap();
+    let cr = t.success;
     assert!((0.0..=1.0).contains(&cr));
     // Episode k of the trained row is reset with seed k (and batches of 50 split
     // cleanly): episodes 0..50 plus 50..60 add up to 0..60.
     let head = evaluate_policy(&p, &cfg, 50, 0, &dev).unwrap();
     let tail = evaluate_policy(&p, &cfg, 10, 50, &dev).unwrap();
-    let sum = head.captures.unwrap() * 50.0 + tail.captures.unwrap() * 10.0;
+    let sum = head.captures_per_episode.unwrap() * 50.0 + tail.captures_per_episode.unwrap() * 10.0;
     assert!(
-        (sum - t.captures.unwrap() * 60.0).abs() < 1e-9,
+        (sum - t.captures_per_episode.unwrap() * 60.0).abs() < 1e-9,
         "{sum} vs {t:?}"
     );
-    let sum_ret = head.agent_return * 50.0 + tail.agent_return * 10.0;
-    assert!((sum_ret - t.agent_return * 60.0).abs() < 1e-9);
+    let sum_ret = head.mean_return * 50.0 + tail.mean_return * 10.0;
+    assert!((sum_ret - t.mean_return * 60.0).abs() < 1e-9);
+    assert_eq!(
+        [head.episode_returns, tail.episode_returns].concat(),
+        t.episode_returns
+    );
     assert!(compare(&p, &TrainConfig::new("smac:3m", 10, 1), 1, 0, &dev).is_err());
 }

@@ -55,11 +55,11 @@ fn main() -> Result<(), agtrl_env::EnvError> {
         println!(
             "| {name} | {} | {:.2} | {} | {} | {} | {} |",
             kind.name(),
-            s.agent_return,
-            opt(s.pol, 3),
-            opt(s.collisions, 2),
-            opt(s.capture_rate, 3),
-            opt(s.captures, 2),
+            s.mean_return,
+            opt((s.success_name == "POL").then_some(s.success), 3),
+            opt(s.collisions_per_episode, 2),
+            opt((s.success_name == "capture rate").then_some(s.success), 3),
+            opt(s.captures_per_episode, 2),
         );
     }
     Ok(())

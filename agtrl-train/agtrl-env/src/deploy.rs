@@ -43,6 +43,7 @@ use agtrl_core::rng::Rng;
 use agtrl_core::scratch::Scratch;
 use serde::{Deserialize, Serialize};
 
+use crate::eval::episode_seed;
 use crate::vec_env::derive_seed;
 use crate::{EnvError, EnvSpec, MultiAgentEnv};
 
@@ -358,34 +359,13 @@ impl<'m> Team<'m> {
 pub struct EvalConfig {
     /// Episodes to run.
     pub episodes: usize,
-    /// Episode `k` is reset with `derive_seed(seed, 0, k)`.
+    /// Episode `k` is reset with [`episode_seed`]`(seed, k)`.
     pub seed: u64,
     /// Greedy or sampled actions.
     pub mode: ActionMode,
 }
 
-/// The env's [`crate::EpisodeMetrics`] aggregated over episodes (deterministic for a seed).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct EvalMetrics {
-    /// Episodes run.
-    pub episodes: usize,
-    /// Mean over episodes of the mean per-agent return.
-    pub mean_return: f64,
-    /// Standard deviation (population) over episodes of the mean per-agent return.
-    pub std_return: f64,
-    /// Name of the headline metric: `POL` (Spread), `capture rate` (tag), `win rate` (SMAC).
-    pub success_name: String,
-    /// Mean of [`crate::EpisodeMetrics::success`] over episodes.
-    pub success: f64,
-    /// Spread: collisions per episode.
-    pub collisions_per_episode: Option<f64>,
-    /// Tag: captures per episode.
-    pub captures_per_episode: Option<f64>,
-    /// Mean episode length in steps.
-    pub mean_steps: f64,
-    /// Each episode's mean per-agent return, in episode order.
-    pub episode_returns: Vec<f64>,
-}
+pub use crate::eval::EvalMetrics;
 
 /// Host wall-clock latency of the agents' decision steps (not deterministic).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -420,19 +400,8 @@ pub struct EvalReport {
     pub latency: Latency,
 }
 
-/// Name of the headline metric of an environment.
-pub fn success_name(env: &str) -> &'static str {
-    if env == "spread" {
-        "POL"
-    } else if env == "tag" {
-        "capture rate"
-    } else {
-        "win rate"
-    }
-}
-
 /// Runs `cfg.episodes` episodes of `model` deployed decentralised in `env` (under the env's
-/// current view), episode `k` reset with `derive_seed(cfg.seed, 0, k)`. With `recorder`,
+/// current view), episode `k` reset with [`episode_seed`]`(cfg.seed, k)`. With `recorder`,
 /// every agent's observation of every step is recorded (up to its limit).
 pub fn evaluate(
     env: &mut dyn MultiAgentEnv,
@@ -445,13 +414,11 @@ pub fn evaluate(
     }
     let spec = env.spec().clone();
     let mut team = Team::new(*model, &spec, cfg.mode)?;
-    let mut returns = Vec::with_capacity(cfg.episodes);
-    let (mut success, mut steps) = (0.0, 0usize);
-    let (mut collisions, mut captures) = (None::<f64>, None::<f64>);
+    let mut episodes = Vec::with_capacity(cfg.episodes);
     let mut step_ns: Vec<u64> = Vec::new();
     let mut team_ns = 0u128;
     for k in 0..cfg.episodes as u64 {
-        team.reset(env, derive_seed(cfg.seed, 0, k), k);
+        team.reset(env, episode_seed(cfg.seed, k), k);
         while !env.is_done() {
             let start = Instant::now();
             team.act(env, recorder.as_deref_mut())?;
@@ -459,20 +426,9 @@ pub fn evaluate(
             step_ns.extend_from_slice(team.last_step_ns());
             env.step_into(&team.actions, &mut team.rewards)?;
         }
-        let m = env.episode_metrics();
-        returns.push(m.mean_agent_return());
-        success += m.success().unwrap_or(0.0);
-        steps += m.steps;
-        if let Some(c) = m.collisions {
-            *collisions.get_or_insert(0.0) += c as f64;
-        }
-        if let Some(c) = m.captures {
-            *captures.get_or_insert(0.0) += c as f64;
-        }
+        episodes.push(env.episode_metrics());
     }
-    let n = returns.len() as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let steps: usize = episodes.iter().map(|m| m.steps).sum();
     step_ns.sort_unstable();
     let pct = |p: f64| -> f64 {
         let i = ((step_ns.len() as f64 - 1.0) * p).round() as usize;
@@ -490,17 +446,7 @@ pub fn evaluate(
         env: spec.name.clone(),
         n_agents: spec.n_agents,
         precision: format!("{:?}", model.precision()),
-        metrics: EvalMetrics {
-            episodes: returns.len(),
-            mean_return: mean,
-            std_return: std,
-            success_name: success_name(&spec.name).to_string(),
-            success: success / n,
-            collisions_per_episode: collisions.map(|c| c / n),
-            captures_per_episode: captures.map(|c| c / n),
-            mean_steps: steps as f64 / n,
-            episode_returns: returns,
-        },
+        metrics: EvalMetrics::from_episodes(&spec, &episodes),
         latency,
     })
 }

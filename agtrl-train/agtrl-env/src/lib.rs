@@ -20,7 +20,9 @@
 //! * [`mpe`]: Spread and Predator-Prey, f64, matching mpe2 to ≤ 1e-9 on its traces;
 //! * [`smac`]: the SMAC-style micromanagement simulator;
 //! * [`trace`]: replay of mpe2 traces; [`policy`]: scripted reference policies;
-//! * [`vec_env`]: many copies stepped in parallel with rayon.
+//! * [`vec_env`]: many copies stepped in parallel with rayon;
+//! * [`eval`]: the evaluation protocol (episode seeds, [`eval::EvalMetrics`]) every
+//!   evaluator shares.
 
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
@@ -28,6 +30,7 @@
 pub mod deploy;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod mpe;
 pub mod policy;
 pub mod registry;

@@ -18,6 +18,7 @@
 
 use agtrl_core::rng::Rng;
 
+use crate::eval::EvalMetrics;
 use crate::mpe::world::{Body, World, action_dir, dist};
 use crate::mpe::{MpeEnv, N_ACTIONS, Scenario};
 use crate::{EnvError, MultiAgentEnv};
@@ -296,68 +297,25 @@ impl ScriptedPolicy {
     }
 }
 
-/// Mean scores of a policy over many episodes (see [`evaluate`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Scores {
-    /// Episodes run.
-    pub episodes: usize,
-    /// Mean over episodes of the mean per-agent return.
-    pub agent_return: f64,
-    /// Spread: mean POL at episode end.
-    pub pol: Option<f64>,
-    /// Spread: mean colliding pairs summed over an episode.
-    pub collisions: Option<f64>,
-    /// Tag: share of episodes with at least one capture.
-    pub capture_rate: Option<f64>,
-    /// Tag: mean (prey, predator) contacts per episode.
-    pub captures: Option<f64>,
-}
-
 /// Run `episodes` episodes of `env` with seeds `seed0, seed0 + 1, ...` under `policy`
-/// and average the metrics.
+/// and aggregate their metrics (the scripted-policy tables' protocol: consecutive seeds).
 pub fn evaluate(
     env: &mut MpeEnv,
     policy: &mut ScriptedPolicy,
     episodes: usize,
     seed0: u64,
-) -> Result<Scores, EnvError> {
+) -> Result<EvalMetrics, EnvError> {
     let n = env.spec().n_agents;
     let mut actions = vec![0usize; n];
     let mut rewards = vec![0.0f32; n];
-    let mut s = Scores {
-        episodes,
-        ..Scores::default()
-    };
-    let (mut pol, mut col, mut cap_ep, mut cap) = (0.0, 0.0, 0.0, 0.0);
-    let (mut spread, mut tag) = (false, false);
+    let mut finished = Vec::with_capacity(episodes);
     for e in 0..episodes {
         env.reset(seed0.wrapping_add(e as u64));
         while !env.is_done() {
             policy.act(env, &mut actions)?;
             env.step_into(&actions, &mut rewards)?;
         }
-        let m = env.episode_metrics();
-        s.agent_return += m.mean_agent_return();
-        if let (Some(p), Some(c)) = (m.pol, m.collisions) {
-            spread = true;
-            pol += p;
-            col += c as f64;
-        }
-        if let Some(c) = m.captures {
-            tag = true;
-            cap += c as f64;
-            cap_ep += if c > 0 { 1.0 } else { 0.0 };
-        }
+        finished.push(env.episode_metrics());
     }
-    let k = episodes.max(1) as f64;
-    s.agent_return /= k;
-    if spread {
-        s.pol = Some(pol / k);
-        s.collisions = Some(col / k);
-    }
-    if tag {
-        s.capture_rate = Some(cap_ep / k);
-        s.captures = Some(cap / k);
-    }
-    Ok(s)
+    Ok(EvalMetrics::from_episodes(env.spec(), &finished))
 }

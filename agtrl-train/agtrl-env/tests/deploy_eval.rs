@@ -310,7 +310,7 @@ fn recorder_keeps_what_the_agents_saw() {
     deploy::evaluate(&mut *e, &m, &cfg, Some(&mut rec)).expect("eval");
     assert_eq!(rec.samples.len(), 2 * 25 * spec.n_agents);
     // The first samples are the agents' view right after the first reset.
-    e.reset(agtrl_env::vec_env::derive_seed(cfg.seed, 0, 0));
+    e.reset(agtrl_env::eval::episode_seed(cfg.seed, 0));
     let (r, d) = (spec.max_rows, spec.feat_dim);
     let mut rows = vec![0.0; spec.n_agents * r * d];
     let mut allow = vec![0; spec.n_agents * r];

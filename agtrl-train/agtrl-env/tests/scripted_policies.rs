@@ -1,10 +1,11 @@
 //! The scripted reference policies score where they should (200 episodes each; the
 //! 1000-episode numbers in the README come from `examples/scripted_scores.rs`).
 
+use agtrl_env::eval::EvalMetrics;
 use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
-use agtrl_env::policy::{Scores, ScriptedKind, ScriptedPolicy, evaluate};
+use agtrl_env::policy::{ScriptedKind, ScriptedPolicy, evaluate};
 
-fn score(env: &mut MpeEnv, kind: ScriptedKind) -> Scores {
+fn score(env: &mut MpeEnv, kind: ScriptedKind) -> EvalMetrics {
     evaluate(env, &mut ScriptedPolicy::new(kind, 1), 200, 0).unwrap()
 }
 
@@ -16,11 +17,11 @@ fn spread_n3_random_and_greedy_match_the_mpe2_scale() {
     let noop = score(&mut env, ScriptedKind::Noop);
     println!("random {random:?}\ngreedy {greedy:?}\nnoop {noop:?}");
     // mpe2: random about -26.6, greedy optimal assignment about -7.9.
-    assert!((-29.0..-24.0).contains(&random.agent_return), "{random:?}");
-    assert!((-9.0..-6.5).contains(&greedy.agent_return), "{greedy:?}");
-    assert!(greedy.pol.unwrap() > 0.85, "{greedy:?}");
-    assert!(random.pol.unwrap() < 0.1, "{random:?}");
-    assert!(noop.collisions.unwrap() < random.collisions.unwrap());
+    assert!((-29.0..-24.0).contains(&random.mean_return), "{random:?}");
+    assert!((-9.0..-6.5).contains(&greedy.mean_return), "{greedy:?}");
+    assert!(greedy.success > 0.85, "{greedy:?}");
+    assert!(random.success < 0.1, "{random:?}");
+    assert!(noop.collisions_per_episode.unwrap() < random.collisions_per_episode.unwrap());
 }
 
 #[test]
@@ -29,9 +30,9 @@ fn chase_nearest_captures_the_fleeing_prey_more_than_random() {
     let random = score(&mut env, ScriptedKind::Random);
     let chase = score(&mut env, ScriptedKind::ChaseNearest);
     println!("random {random:?}\nchase {chase:?}");
-    assert!(chase.capture_rate.unwrap() > 0.5, "{chase:?}");
-    assert!(chase.capture_rate.unwrap() > 4.0 * random.capture_rate.unwrap());
-    assert!(chase.agent_return > random.agent_return);
+    assert!(chase.success > 0.5, "{chase:?}");
+    assert!(chase.success > 4.0 * random.success);
+    assert!(chase.mean_return > random.mean_return);
 }
 
 #[test]
