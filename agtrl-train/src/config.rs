@@ -146,14 +146,22 @@ pub struct PpoConfig {
 
 /// How an episode end by the time limit (`truncated`, PettingZoo's convention) enters the
 /// returns. A task end (`terminated`: SMAC's battle decided) always cuts them.
+///
+/// Each choice comes with the critic input it is consistent with (Pardo et al., 2018, "Time
+/// Limits in Reinforcement Learning"): a critic that bootstraps the last step must value a
+/// state alike at every step, so it is not shown the episode's progress; a critic that sees
+/// `t / limit` has the limit in its state, and the last step is then really terminal.
+/// Bootstrapping from a clock-aware critic asks it for `V(s, t = limit)`, a value it never
+/// trains on (measured on Spread: the policy collapses).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Truncation {
     /// Bootstrap: the last step's target is `r + γ V(o_{T+1})`, with the critic's value of
     /// the observation after the last step (before the reset), and the advantage recursion
-    /// is cut there (the next step belongs to a new episode).
+    /// is cut there (the next step belongs to a new episode). The critic's progress input
+    /// is 0.
     Bootstrap,
-    /// Treat it as a terminal state: the target is `r` alone.
+    /// Treat it as a terminal state: the target is `r` alone. The critic sees `t / limit`.
     Terminal,
 }
 
@@ -199,7 +207,7 @@ impl Default for PpoConfig {
             head_gain: 0.01,
             value_norm: true,
             lr_decay: true,
-            truncation: Truncation::Bootstrap,
+            truncation: Truncation::Terminal,
         }
     }
 }

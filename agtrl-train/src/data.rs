@@ -48,6 +48,7 @@ pub struct EnvBatch {
     scratch_state: Vec<f32>,
     scratch_avail: Vec<bool>,
     rewards: Vec<f32>,
+    critic_time: bool,
 }
 
 /// What [`EnvBatch::step`] reports.
@@ -100,7 +101,15 @@ impl EnvBatch {
             scratch_state: vec![0.0; spec.state_dim],
             scratch_avail: vec![false; n * spec.n_actions],
             rewards: vec![0.0; n],
+            critic_time: true,
         })
+    }
+
+    /// Whether the critic inputs carry the episode's progress `t / limit` (the default) or
+    /// 0 in that column: a critic that must bootstrap truncated episodes has to value a
+    /// state the same at every time step, so it is not shown the clock.
+    pub fn set_critic_time(&mut self, on: bool) {
+        self.critic_time = on;
     }
 
     /// Number of environment copies.
@@ -172,6 +181,7 @@ impl EnvBatch {
             critic_inputs(
                 env.as_ref(),
                 &mut self.scratch_state,
+                self.critic_time,
                 &mut out.critic[e * n * d.critic..(e + 1) * n * d.critic],
             )?;
         }
@@ -187,7 +197,7 @@ impl EnvBatch {
             name: "env",
             reason: format!("no environment copy {i} of {}", self.envs.len()),
         })?;
-        critic_inputs(env.as_ref(), &mut self.scratch_state, out)
+        critic_inputs(env.as_ref(), &mut self.scratch_state, self.critic_time, out)
     }
 
     /// Steps every environment with its agents' slice of `actions` (`E·N`). Environments
@@ -220,10 +230,11 @@ impl EnvBatch {
 }
 
 /// Writes one environment's critic inputs: per agent the global state, the agent's one-hot
-/// id and the episode's progress `t / limit`.
+/// id and the episode's progress `t / limit` (0 without `time`).
 fn critic_inputs(
     env: &(dyn MultiAgentEnv + Send),
     state: &mut [f32],
+    time: bool,
     out: &mut [f32],
 ) -> Result<(), EnvError> {
     let spec = env.spec();
@@ -231,7 +242,11 @@ fn critic_inputs(
     let width = state_dim + n + 1;
     agtrl_env::env::check_len("critic inputs", out.len(), n * width)?;
     env.state(state)?;
-    let t = env.t() as f32 / spec.episode_limit.max(1) as f32;
+    let t = if time {
+        env.t() as f32 / spec.episode_limit.max(1) as f32
+    } else {
+        0.0
+    };
     for (a, c) in out.chunks_exact_mut(width).enumerate() {
         c[..state_dim].copy_from_slice(state);
         for (j, v) in c[state_dim..state_dim + n].iter_mut().enumerate() {

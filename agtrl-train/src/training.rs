@@ -256,6 +256,7 @@ impl Ppo {
             1.0,
         ));
         let model = build_model(&policy_cfg, &cfg, dims, &tensors, &device)?;
+        envs.set_critic_time(cfg.truncation == Truncation::Terminal);
         let episodes = vec![1; envs.len()];
         for i in 0..envs.len() {
             envs.reset(i, reset_seed(seed, i, 0));
@@ -303,6 +304,7 @@ impl Ppo {
             )));
         }
         let model = build_model(&policy_cfg, &cfg, envs.dims, &ckpt.tensors, &device)?;
+        envs.set_critic_time(cfg.truncation == Truncation::Terminal);
         let optim = make_optim(&cfg)
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?;

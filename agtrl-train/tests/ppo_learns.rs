@@ -12,7 +12,7 @@ use agtrl_env::env::check_len;
 use agtrl_env::{
     EntityStats, EnvError, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepStatus,
 };
-use agtrl_train::config::PpoConfig;
+use agtrl_train::config::{PpoConfig, Truncation};
 use agtrl_train::data::{EnvBatch, to_vec};
 use agtrl_train::model::{PolicyConfig, SplitMix};
 use agtrl_train::training::{Learner, Ppo};
@@ -175,6 +175,7 @@ fn ppo_learns_the_signal_game_to_its_optimum() {
         rollout_len: 8,
         lr: 3e-3,
         lr_decay: false,
+        truncation: Truncation::Bootstrap,
         ..PpoConfig::default()
     };
     let updates = 60u64;
