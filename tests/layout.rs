@@ -1,4 +1,4 @@
-//! The repository's top level is part of the contract (issue 2): exactly the workspace
+//! The repository's top level is part of the contract: exactly the workspace
 //! manifest, the three product crates, `tests/`, `benches/`, the README, plus CI, docs and
 //! examples. This test keeps stray top-level files from creeping in.
 

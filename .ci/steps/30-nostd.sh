@@ -1,5 +1,5 @@
 # timeout: 1500
-# no_std and no-alloc proofs for agtrl-core (issue 2, "Proof"):
+# no_std and no-alloc proofs for agtrl-core:
 #  1. agtrl-core builds for two bare-metal targets (Cortex-M4F, and Cortex-M0 without
 #     FPU or atomic CAS) — so it cannot use std;
 #  2. examples/no-alloc-check, a #![no_std] #![no_main] x86_64 binary with NO global

@@ -1,5 +1,5 @@
 # timeout: 2400
-# Firmware proof (issue 6): agtrl-core policies on an emulated Cortex-M4F, bit for bit.
+# Firmware proof: agtrl-core policies on an emulated Cortex-M4F, bit for bit.
 #  1. installs qemu-system-arm, the thumb targets and llvm-tools (llvm-size);
 #  2. builds the insn_count QEMU plugin against the installed QEMU's qemu-plugin.h;
 #  3. the host tool records Spread observations and exports an f32 and an int8 model with

@@ -1,5 +1,5 @@
 # timeout: 2400
-# agtrl-train's GPU backends must at least compile (issue 5; no GPU here, nothing runs).
+# agtrl-train's GPU backends must at least compile (compile checks only: nothing runs on a GPU).
 # Own target dir: the GPU feature sets resolve burn differently and must not invalidate the
 # CPU build the other steps reuse. Measured cold on the 2-core dev machine: the wgpu check
 # is ~340 s of CPU (305 s user + 34 s sys).

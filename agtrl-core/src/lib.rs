@@ -3,9 +3,9 @@
 //! One agent's decision step of an AGTRL graph-transformer policy (embedding + ReLU, post-norm
 //! transformer layers with masked multi-head attention, a ReLU FFN, a Q head on the agent's own
 //! row, softmax policy over the available actions), exactly as the PyTorch reference
-//! `shared/reference/agtrl_reference.py` defines it, plus the communication graph and
+//! `fixtures/agtrl_reference.py` defines it, plus the communication graph and
 //! observation builder that feed it. No heap, no `alloc`, no `unsafe` (except
-//! [`quant::dsp`]'s register-only DSP instructions), no panics on any input:
+//! [`quant::dsp`]'s Armv7E-M DSP assembly), no panics on any input:
 //! weights are a validated zero-copy view over bytes (they can stay in flash), activations
 //! live in a caller-owned [`scratch::Scratch`] sized by const generics.
 //!

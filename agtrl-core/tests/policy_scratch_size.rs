@@ -32,7 +32,7 @@ fn scratch_size_formula_holds() {
     // Linear in R: each extra row costs 3·H f32 + 1 f32 weight + 5·H i16 activation codes
     // (format v2: int8-weight models keep 16-bit activation codes).
     assert_eq!(sizes[1] - sizes[0], 8 * (4 * (3 * 32 + 1) + 2 * 5 * 32));
-    // The FFN buffer holds FFN_ROWS = 4 rows (the int8 kernel's row tile; session 3).
+    // The FFN buffer holds FFN_ROWS = 4 rows (the int8 kernel's row tile).
     assert_eq!(
         size_of::<Int8Scratch<16, 32, 64>>(),
         2 * (5 * 16 * 32 + 4 * 64) + 4 * 32

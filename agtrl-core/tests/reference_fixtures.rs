@@ -1,5 +1,5 @@
 //! The core's f32 forward pass against the PyTorch reference fixtures
-//! (`fixtures/gen_fixtures.py` runs `shared/reference/agtrl_reference.py`): Q values must agree
+//! (`fixtures/gen_fixtures.py` runs `fixtures/agtrl_reference.py`): Q values must agree
 //! to 1e-5 max abs on every sample. Also checks the two ablation kinds against the script's
 //! torch implementation of our reading of them (`variant_*.json`).
 

@@ -270,7 +270,7 @@ fn bad_weight_files_each_get_their_own_message() {
         &["inspect", s(&p)],
         "unsupported format version 3 (this build reads version 2)",
     );
-    // A format-1 file (session 1's exporter) names the fix.
+    // A format-1 file (int8 activations, int8 embedding) names the fix.
     let mut v1 = good.clone();
     v1[8] = 1;
     let p = write("v1.agtrl", &v1);

@@ -1,4 +1,4 @@
-//! Issue #3's accuracy bar on real observations, pinned: the int8-weight export (format v2
+//! The int8 accuracy target on real observations, pinned: the int8-weight export (format v2
 //! defaults: 16-bit activations, GPTQ-rounded int8 weights, int16 embedding) of a trained
 //! Spread policy agrees with its f32 export on ≥ 99 % of greedy actions over 400 observations
 //! recorded from the f32 policy's own rollouts (calibrated on 128 other recorded

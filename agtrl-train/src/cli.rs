@@ -18,7 +18,7 @@ use crate::training::{Learner, Ppo};
 fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
     if cfg.algo != "ppo" {
         bail!(
-            "unknown --algo `{}`; valid: ppo (value decomposition is not implemented yet)",
+            "unknown --algo `{}`; valid: ppo, vd, vd:qmix, vd:transformer",
             cfg.algo
         );
     }

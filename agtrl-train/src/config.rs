@@ -266,9 +266,9 @@ impl Handicap {
 
 impl TrainConfig {
     /// The training length `agtrl train` uses when `--steps` is not given: Spread
-    /// 2 500 000 environment steps (about 17 minutes of one core of this machine with the
-    /// default PPO settings, so a run ends by its step count inside the 20-minute bar when
-    /// it has a core), 1 000 000 for the others.
+    /// 2 500 000 environment steps (15–18 minutes on one core of a 2-core Intel Xeon VM with
+    /// the default PPO settings, so a run ends by its step count inside a 20-minute limit
+    /// when it has a core), 1 000 000 for the others.
     pub fn default_steps(env: &str) -> u64 {
         if env == "spread" {
             2_500_000

@@ -1,6 +1,6 @@
 //! The AGTRL policy and the centralised critic in burn.
 //!
-//! The policy computes exactly what `shared/reference/agtrl_reference.py` computes (and what
+//! The policy computes exactly what the PyTorch reference `agtrl-core/fixtures/agtrl_reference.py` computes (and what
 //! agtrl-core's f32 path computes): `x = relu(embed(obs))`, then per layer a post-norm
 //! transformer block (`x = norm1(x + attn(x))`, `x = norm2(x + linear2(relu(linear1(x))))`,
 //! LayerNorm eps 1e-5), and `q = head(x[:, 0])`. The policy is `softmax(q)` with unavailable

@@ -1,9 +1,9 @@
 //! The value-decomposition learner on toy games whose optimal `Q_tot` is known by hand, and
 //! its TD(λ) targets checked by hand.
 //!
-//! These pin the bug session 2 found: the learner decided "terminated" from `t < limit`
-//! instead of the environment's own status, so an episode the task ends on its last step
-//! was bootstrapped as if truncated (the terminal toy learned `Q_tot` = 4 instead of 2).
+//! These pin that the learner takes "terminated" from the environment's own status, not from
+//! `t < limit`: an episode the task ends on its last step must not be bootstrapped as if
+//! truncated (a terminal toy would then learn `Q_tot` = 4 instead of 2).
 
 use agtrl_env::{
     EntityStats, EnvError, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepStatus,

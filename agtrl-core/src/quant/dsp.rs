@@ -20,8 +20,8 @@
 //! # The rule for `unsafe` here
 //! This is the only module of agtrl-core with `unsafe`. Two kinds of block are allowed:
 //! * **register-only** `asm!` (no memory, no stack): the single-instruction wrappers;
-//! * **memory-reading kernels** (a project decision of session 4, for the ≤ 1.5 instructions
-//!   per MAC aim of issue 6), under four conditions: compiled only for
+//! * **memory-reading kernels** (for the dense int8 layers' ≤ 1.5 instructions per MAC),
+//!   under four conditions: compiled only for
 //!   `cfg(all(target_arch = "arm", agtrl_dsp))` with the portable Rust unchanged for every
 //!   other target; every bound proved in safe Rust before the block — by the argument types
 //!   (references to fixed-size arrays) and checked lengths and alignment, so no input can make

@@ -1,4 +1,4 @@
-//! Replay of mpe2 reference traces (the JSON format of `shared/fixtures/mpe/`).
+//! Replay of mpe2 reference traces (the JSON format of the crate's `tests/fixtures/mpe/`).
 //!
 //! A trace holds the initial state of one episode and, per step, the actions of every
 //! agent and what mpe2 returned. [`replay_file`] rebuilds the scenario from the trace's
@@ -10,7 +10,7 @@
 //!
 //! ```no_run
 //! use agtrl_env::trace::{replay_file, TOLERANCE};
-//! let report = replay_file("../shared/fixtures/mpe/simple_spread_N3_seed1.json".as_ref())?;
+//! let report = replay_file("tests/fixtures/mpe/simple_spread_N3_seed1.json".as_ref())?;
 //! assert!(report.max_error() <= TOLERANCE);
 //! # Ok::<(), agtrl_env::EnvError>(())
 //! ```

@@ -5,7 +5,7 @@
 //! agtrl eval --run runs/spread-42 --episodes 100 --comm-dropout 0.4
 //! agtrl plot --run runs/spread-42
 //! agtrl summary runs/spread-42 runs/spread-123 runs/spread-456
-//! agtrl replay-trace shared/fixtures/mpe/*.json
+//! agtrl replay-trace agtrl-train/agtrl-env/tests/fixtures/mpe/*.json
 //! ```
 
 use std::path::PathBuf;
