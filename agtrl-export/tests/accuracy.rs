@@ -93,8 +93,8 @@ fn paper_sized_policy_int8_agrees_with_f32() {
     assert!(m.int8_bytes * 2 < m.f32_bytes, "int8 is not smaller");
 }
 
-/// The core's reference fixtures (`agtrl-core/fixtures/ref_*.{safetensors,json}`, made by the
-/// network-engineer's gen_fixtures.py): every case's observations, pooled, half for
+/// The core's reference fixtures (`agtrl-core/fixtures/ref_*.{safetensors,json}`, made by
+/// `agtrl-core/fixtures/gen_fixtures.py`): every case's observations, pooled, half for
 /// calibration and half for evaluation.
 #[test]
 fn core_reference_fixtures_int8_agrees_with_f32() {

@@ -200,8 +200,8 @@ pub struct TrainConfig {
     pub final_eval_episodes: usize,
     /// Predator-Prey: distance-shaping coefficient of the predators' training reward
     /// (`agtrl_env::mpe::MpeEnv::set_tag_shaping`; `None`/0 = unshaped, mpe2's default;
-    /// [`Self::default_tag_shaping`] for new runs). Missing in a config.json = unshaped, as
-    /// the runs from before this field were trained.
+    /// [`Self::default_tag_shaping`] for new runs). Missing in a config.json = unshaped (a
+    /// config written without the field describes an unshaped run).
     /// Evaluation reports the unshaped return and the capture rate either way.
     #[serde(default)]
     pub tag_shaping: Option<f64>,
