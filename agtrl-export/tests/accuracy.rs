@@ -139,6 +139,6 @@ fn core_reference_fixtures_int8_agrees_with_f32() {
         "core fixtures pooled: {pooled_n} held-out observations, greedy agreement {:.2}%",
         100.0 * agreement
     );
-    // 22 of 23 measured; with 4-6 calibration observations per model this is a smoke test.
+    // 23 of 23 measured; with 4-6 calibration observations per model this is a smoke test.
     assert!(agreement >= 0.9, "pooled agreement {agreement}");
 }
