@@ -248,8 +248,8 @@ pub struct TrainConfig {
     pub final_eval_episodes: usize,
     /// Predator-Prey: distance-shaping coefficient of the predators' training reward
     /// (`agtrl_env::mpe::MpeEnv::set_tag_shaping`; `None`/0 = unshaped, mpe2's default;
-    /// [`Self::default_tag_shaping`] for new runs). Missing in a config.json = unshaped, as
-    /// the runs from before this field were trained.
+    /// [`Self::default_tag_shaping`] for new runs). Missing in a config.json = unshaped (a
+    /// config written without the field describes an unshaped run).
     /// Evaluation reports the unshaped return and the capture rate either way.
     #[serde(default)]
     pub tag_shaping: Option<f64>,
@@ -314,9 +314,9 @@ impl Handicap {
 
 impl TrainConfig {
     /// The training length `agtrl train` uses when `--steps` is not given: Spread
-    /// 2 500 000 environment steps (about 17 minutes of one core of this machine with the
-    /// default PPO settings, so a run ends by its step count inside the 20-minute bar when
-    /// it has a core), 1 000 000 for the others.
+    /// 2 500 000 environment steps (15–18 minutes on one core of a 2-core Intel Xeon VM with
+    /// the default PPO settings, so a run ends by its step count inside a 20-minute limit
+    /// when it has a core), 1 000 000 for the others.
     pub fn default_steps(env: &str) -> u64 {
         if env == "spread" {
             2_500_000
