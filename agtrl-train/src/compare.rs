@@ -13,7 +13,7 @@
 //! `--smac-opponent`.
 
 use agtrl_env::eval::EvalMetrics;
-use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
+use agtrl_env::mpe::MpeEnv;
 use agtrl_env::policy::{ScriptedKind, ScriptedPolicy, evaluate};
 use agtrl_env::{EnvError, MultiAgentEnv};
 use burn::tensor::Device;
@@ -27,44 +27,17 @@ use crate::model::Policy;
 /// The run's MPE environment (Spread or tag) as an [`MpeEnv`], with the run's view and
 /// shaping (which changes no metric).
 pub fn mpe_env(cfg: &TrainConfig) -> Result<MpeEnv, EnvError> {
-    let mut env = match cfg.env.as_str() {
-        "spread" => {
-            let d = SpreadConfig::default();
-            MpeEnv::spread(SpreadConfig {
-                n_agents: cfg.agents.unwrap_or(d.n_agents),
-                ..d
-            })?
-        }
-        "tag" => {
-            let d = TagConfig::default();
-            let mut e = MpeEnv::tag(TagConfig {
-                n_predators: cfg.agents.unwrap_or(d.n_predators),
-                ..d
-            })?;
-            if let Some(c) = cfg.tag_shaping {
-                e.set_tag_shaping(c)?;
-            }
-            e
-        }
-        other => {
-            return Err(EnvError::InvalidParam {
-                name: "env",
-                reason: format!("scripted references exist for spread and tag, not {other}"),
-            });
-        }
-    };
+    let mut env = agtrl_env::registry::make_mpe_env(
+        &cfg.env,
+        &crate::inference::env_options(cfg, &EvalOverrides::default()),
+    )?;
     env.set_view(view_for(cfg, &EvalOverrides::default()))?;
     Ok(env)
 }
 
 /// The scripted policies that apply to an environment.
 pub fn scripted_kinds(env: &str) -> Vec<ScriptedKind> {
-    let own = if env == "spread" {
-        ScriptedKind::GreedyAssign
-    } else {
-        ScriptedKind::ChaseNearest
-    };
-    vec![ScriptedKind::Random, ScriptedKind::Noop, own]
+    ScriptedKind::references(env)
 }
 
 /// Greedy episodes of `policy` with the [`evaluate`] protocol (episode k reset with

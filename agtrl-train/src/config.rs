@@ -79,15 +79,11 @@ impl Default for ViewConfig {
 }
 
 impl ViewConfig {
-    /// The training view an environment defaults to. The paper's radius everywhere
-    /// (Spread 1.0, Predator-Prey 2.0, SMAC 15); the field of view is the paper's 120° except
-    /// for Spread, which trains with 360°: MPE particles have no orientation (the heading is
-    /// our reading of the velocity direction, 0 = +x while standing, so at reset every agent
-    /// "looks" along +x), mpe2's own Spread observation shows every teammate, and with 120°
-    /// the policy learned measurably slower (README, "Learning results"). The robustness
-    /// evaluations still cover 120° (`agtrl eval --fov 120`).
+    /// The training view an environment defaults to: its
+    /// [`agtrl_env::registry::TrainingDefaults`] field of view (the radius stays `None`: the
+    /// environment's default, read when the view is built).
     pub fn for_env(env: &str) -> Self {
-        let fov_deg = if env == "spread" { 360.0 } else { 120.0 };
+        let fov_deg = agtrl_env::registry::training_defaults(env).map_or(120.0, |d| d.fov_deg);
         ViewConfig {
             fov_deg,
             ..ViewConfig::default()
@@ -313,24 +309,19 @@ impl Handicap {
 }
 
 impl TrainConfig {
-    /// The training length `agtrl train` uses when `--steps` is not given: Spread
-    /// 2 500 000 environment steps (15–18 minutes on one core of a 2-core Intel Xeon VM with
-    /// the default PPO settings, so a run ends by its step count inside a 20-minute limit
-    /// when it has a core), 1 000 000 for the others.
+    /// The training length `agtrl train` uses when `--steps` is not given: the
+    /// environment's [`agtrl_env::registry::TrainingDefaults::steps`].
     pub fn default_steps(env: &str) -> u64 {
-        if env == "spread" {
-            2_500_000
-        } else {
-            1_000_000
-        }
+        agtrl_env::registry::training_defaults(env).map_or(1_000_000, |d| d.steps)
     }
 
-    /// The training reward's distance shaping `agtrl train` uses by default: 0.1 (mpe2's
-    /// `shape = True`) for Predator-Prey, none elsewhere. The environment's own default stays
-    /// unshaped (mpe2's); with the sparse +10 capture reward alone PPO never left the random
-    /// capture rate (agtrl-train README, "Predator-Prey"). `--tag-shaping 0` trains unshaped.
+    /// The training reward's distance shaping `agtrl train` uses by default
+    /// ([`agtrl_env::registry::TrainingDefaults::tag_shaping`]); `--tag-shaping 0` trains
+    /// unshaped.
     pub fn default_tag_shaping(env: &str) -> Option<f64> {
-        (env == "tag").then_some(0.1)
+        agtrl_env::registry::training_defaults(env)
+            .ok()
+            .and_then(|d| d.tag_shaping)
     }
 
     /// Defaults for an environment.

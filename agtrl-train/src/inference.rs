@@ -10,15 +10,10 @@ use crate::model::Policy;
 
 pub use agtrl_env::eval::EvalMetrics;
 
-/// The paper's communication radius per environment (Spread 1.0, Predator-Prey 2.0, SMAC 15).
+/// The paper's communication radius of an environment
+/// ([`agtrl_env::registry::TrainingDefaults::radius`]).
 pub fn default_radius(env: &str) -> f32 {
-    if env == "tag" {
-        2.0
-    } else if env.starts_with("smac:") {
-        15.0
-    } else {
-        1.0
-    }
+    agtrl_env::registry::training_defaults(env).map_or(1.0, |d| d.radius)
 }
 
 /// Changes to the environment at evaluation time (robustness protocols).

@@ -36,14 +36,11 @@ pub fn episode_seed(seed: u64, k: u64) -> u64 {
     derive_seed(seed, 0, k)
 }
 
-/// Name of an environment's headline success metric: `POL` (Spread), `capture rate`
-/// (Predator-Prey: share of episodes with at least one capture), `win rate` (SMAC).
+/// Name of an environment's headline success metric
+/// ([`TrainingDefaults::success_name`](crate::registry::TrainingDefaults::success_name));
+/// `success` for an environment the registry does not know.
 pub fn success_name(spec: &EnvSpec) -> &'static str {
-    match spec.name.split(':').next() {
-        Some("spread") => "POL",
-        Some("tag") => "capture rate",
-        _ => "win rate",
-    }
+    crate::registry::training_defaults(&spec.name).map_or("success", |d| d.success_name)
 }
 
 /// Episodes' [`EpisodeMetrics`] aggregated: what every evaluation reports.

@@ -42,4 +42,4 @@ pub use env::{
     EntityStats, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepOutcome, StepStatus,
 };
 pub use error::EnvError;
-pub use registry::{EnvOptions, make_env, make_smac_env};
+pub use registry::{EnvOptions, make_env, make_mpe_env, make_smac_env};

@@ -54,6 +54,18 @@ impl ScriptedKind {
             ScriptedKind::ChaseNearest => "chase",
         }
     }
+
+    /// The references a trained policy on the MPE environment `env` is compared with:
+    /// random, no-op and the scenario's own heuristic (Spread: greedy assignment; tag:
+    /// chase the nearest prey). Empty for environments without scripted references.
+    pub fn references(env: &str) -> Vec<ScriptedKind> {
+        let own = match env {
+            "spread" => ScriptedKind::GreedyAssign,
+            "tag" => ScriptedKind::ChaseNearest,
+            _ => return Vec::new(),
+        };
+        vec![ScriptedKind::Random, ScriptedKind::Noop, own]
+    }
 }
 
 /// A scripted policy with its own state (RNG, landmark assignment).

@@ -39,13 +39,21 @@ pub struct EnvOptions {
 /// # Ok::<(), agtrl_env::EnvError>(())
 /// ```
 pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv + Send>, EnvError> {
-    if opts.smac_enemy_ids.is_some() && !name.starts_with("smac:") {
+    match name.strip_prefix("smac:") {
+        Some(scenario) => make_smac(scenario, opts),
+        None => Ok(Box::new(make_mpe_env(name, opts)?)),
+    }
+}
+
+/// Options only the SMAC maps have are refused for the MPE environments.
+fn check_smac_only(name: &str, opts: &EnvOptions) -> Result<(), EnvError> {
+    if opts.smac_enemy_ids.is_some() {
         return Err(EnvError::InvalidParam {
             name: "smac_enemy_ids",
             reason: format!("only the smac:<scenario> environments have enemy ids, not {name}"),
         });
     }
-    if opts.smac_opponent.is_some() && !name.starts_with("smac:") {
+    if opts.smac_opponent.is_some() {
         return Err(EnvError::InvalidParam {
             name: "smac_opponent",
             reason: format!(
@@ -53,6 +61,13 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
             ),
         });
     }
+    Ok(())
+}
+
+/// The MPE environment `name` (`spread` or `tag`) as the concrete [`MpeEnv`], for callers
+/// that need it (the scripted references); [`make_env`] boxes exactly this.
+pub fn make_mpe_env(name: &str, opts: &EnvOptions) -> Result<MpeEnv, EnvError> {
+    check_smac_only(name, opts)?;
     match name {
         "spread" => {
             if opts.tag_shaping.is_some() {
@@ -62,11 +77,11 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
                 });
             }
             let d = SpreadConfig::default();
-            Ok(Box::new(MpeEnv::spread(SpreadConfig {
+            MpeEnv::spread(SpreadConfig {
                 n_agents: opts.n_agents.unwrap_or(d.n_agents),
                 max_cycles: opts.episode_limit.unwrap_or(d.max_cycles),
                 ..d
-            })?))
+            })
         }
         "tag" => {
             let d = TagConfig::default();
@@ -80,15 +95,16 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
             if let Some(c) = opts.tag_shaping {
                 env.set_tag_shaping(c)?;
             }
-            Ok(Box::new(env))
+            Ok(env)
         }
-        _ => match name.strip_prefix("smac:") {
-            Some(scenario) => make_smac(scenario, opts),
-            None => Err(EnvError::UnknownEnv {
-                name: name.to_string(),
-                valid: ENV_NAMES.join(", "),
-            }),
-        },
+        _ if name.starts_with("smac:") => Err(EnvError::InvalidParam {
+            name: "env",
+            reason: format!("{name} is not an MPE environment (spread, tag)"),
+        }),
+        _ => Err(EnvError::UnknownEnv {
+            name: name.to_string(),
+            valid: ENV_NAMES.join(", "),
+        }),
     }
 }
 
@@ -124,4 +140,71 @@ pub fn make_smac_env(scenario: &str, opts: &EnvOptions) -> Result<crate::smac::S
         env.set_enemy_ids(on)?;
     }
     Ok(env)
+}
+
+/// What a trainer needs to know about an environment to train and report it the paper's
+/// way; [`training_defaults`] gives it by registry name. Keeping it here means a trainer
+/// holds no per-environment `if` and adding an environment touches this crate alone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct TrainingDefaults {
+    /// The paper's communication radius: Spread 1.0, Predator-Prey 2.0, SMAC 15 map units.
+    pub radius: f32,
+    /// The field of view the policy trains with, degrees. The paper's 120° except for
+    /// Spread, which trains with 360°: MPE particles have no orientation (the heading is the
+    /// velocity's direction, +x while standing, so at reset every agent "looks" along +x),
+    /// mpe2's own Spread observation shows every teammate, and with 120° the policy learns
+    /// measurably slower (agtrl-train's README). Robustness evaluations cover 120° too.
+    pub fov_deg: f32,
+    /// The headline success metric: `POL` (Spread), `capture rate` (Predator-Prey: share of
+    /// episodes with at least one capture), `win rate` (SMAC).
+    pub success_name: &'static str,
+    /// Training length in environment steps when none is asked for: Spread 2 500 000
+    /// (about 17 minutes of one core with the default PPO settings), 1 000 000 elsewhere.
+    pub steps: u64,
+    /// The training reward's distance shaping: 0.1 (mpe2's `shape = True`) for
+    /// Predator-Prey, whose sparse +10 capture reward alone leaves PPO at the random
+    /// capture rate; none elsewhere. The environment's own default stays unshaped (mpe2's).
+    pub tag_shaping: Option<f64>,
+}
+
+/// The [`TrainingDefaults`] of the environment called `name` (`spread`, `tag`,
+/// `smac:<scenario>`); an unknown family is [`EnvError::UnknownEnv`].
+///
+/// ```
+/// let d = agtrl_env::registry::training_defaults("tag")?;
+/// assert_eq!((d.radius, d.success_name, d.tag_shaping), (2.0, "capture rate", Some(0.1)));
+/// assert!(agtrl_env::registry::training_defaults("sprad").is_err());
+/// # Ok::<(), agtrl_env::EnvError>(())
+/// ```
+pub fn training_defaults(name: &str) -> Result<TrainingDefaults, EnvError> {
+    let base = TrainingDefaults {
+        radius: 1.0,
+        fov_deg: 120.0,
+        success_name: "POL",
+        steps: 1_000_000,
+        tag_shaping: None,
+    };
+    match name {
+        "spread" => Ok(TrainingDefaults {
+            fov_deg: 360.0,
+            steps: 2_500_000,
+            ..base
+        }),
+        "tag" => Ok(TrainingDefaults {
+            radius: 2.0,
+            success_name: "capture rate",
+            tag_shaping: Some(0.1),
+            ..base
+        }),
+        _ if name.starts_with("smac:") => Ok(TrainingDefaults {
+            radius: 15.0,
+            success_name: "win rate",
+            ..base
+        }),
+        _ => Err(EnvError::UnknownEnv {
+            name: name.to_string(),
+            valid: ENV_NAMES.join(", "),
+        }),
+    }
 }
