@@ -9,10 +9,11 @@ use serde::Serialize;
 use crate::config::TrainConfig;
 use crate::inference::{
     EpisodeSeeds, EvalMetrics, EvalOverrides, build_envs, evaluate, evaluate_seeded,
+    load_run_policy,
 };
 use crate::model::Policy;
 use crate::run::{self, files};
-use crate::store::{load_policy, write_atomic};
+use crate::store::write_atomic;
 use crate::training::{Learner, Ppo};
 
 fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
@@ -283,27 +284,6 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
     if let Some(c) = r.captures_per_episode {
         println!("{:<28} {:.3}", "captures / episode", c);
     }
-}
-
-/// A run folder's final model on `device`, checked against the evaluation environment's
-/// rows and features (`dims`): a mismatch is an error naming both.
-pub(crate) fn load_run_policy(
-    run_dir: &Path,
-    dims: &crate::data::Dims,
-    device: &burn::tensor::Device,
-) -> anyhow::Result<Policy> {
-    let model_path = run_dir.join(files::MODEL);
-    let (pcfg, tensors) = load_policy(&model_path, dims.rows)?;
-    if pcfg.feat_dim != dims.feat {
-        bail!(
-            "{}: the policy reads {} features per row, but the environment with these settings gives {}",
-            model_path.display(),
-            pcfg.feat_dim,
-            dims.feat
-        );
-    }
-    Policy::from_tensors(&pcfg, &tensors, device)
-        .with_context(|| format!("{}", model_path.display()))
 }
 
 /// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the

@@ -34,6 +34,7 @@ pub mod compare;
 pub mod config;
 pub mod data;
 pub mod inference;
+pub mod metrics;
 pub mod model;
 pub mod plot;
 pub mod run;

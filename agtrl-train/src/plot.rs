@@ -5,7 +5,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::run::{MetricsRow, files, read_metrics};
+use crate::metrics::MetricsRow;
 
 /// Moving average over `w` points (NaNs skipped).
 fn smooth(ys: &[f64], w: usize) -> Vec<f64> {
@@ -24,14 +24,6 @@ fn smooth(ys: &[f64], w: usize) -> Vec<f64> {
             }
         })
         .collect()
-}
-
-/// Draws `curves.png` in `dir` from its metrics; also used for `agtrl plot`.
-pub fn curves(dir: &Path) -> Result<(), String> {
-    let rows = read_metrics(dir).map_err(|e| e.to_string())?;
-    let tmp = dir.join(".curves.tmp.png");
-    curves_to(&rows, &tmp, &dir.display().to_string())?;
-    std::fs::rename(&tmp, dir.join(files::CURVES)).map_err(|e| e.to_string())
 }
 
 /// Draws the curves of `rows` into `out`.

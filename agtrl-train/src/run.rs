@@ -17,6 +17,8 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::Serialize;
 
 use crate::config::TrainConfig;
+use crate::metrics;
+pub use crate::metrics::{CSV_HEADER, MetricsRow, csv_row};
 use crate::model::{NamedTensor, PolicyConfig};
 use crate::store::{self, StoreError, write_atomic};
 use crate::training::{Checkpoint, Learner, TrainError, UpdateStats};
@@ -215,77 +217,23 @@ pub fn parse_checkpoint(bytes: &[u8]) -> Result<Checkpoint, String> {
     })
 }
 
-/// The CSV header of `metrics.csv`.
-pub const CSV_HEADER: &str = "update,env_steps,agent_steps,wall_s,episodes,mean_return,success,policy_loss,value_loss,entropy,approx_kl,clip_frac,lr,t_env,t_rollout_fwd,t_train_fwd,t_backward,explained_var,ent_coef";
-
-/// One CSV row.
-pub fn csv_row(s: &UpdateStats, wall: f64) -> String {
-    format!(
-        "{},{},{},{:.3},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3e},{:.4},{:.4},{:.4},{:.4},{:.4},{:.3e}",
-        s.update,
-        s.env_steps,
-        s.agent_steps,
-        wall,
-        s.episodes,
-        s.mean_return,
-        s.success,
-        s.policy_loss,
-        s.value_loss,
-        s.entropy,
-        s.approx_kl,
-        s.clip_frac,
-        s.lr,
-        s.t_env,
-        s.t_rollout_fwd,
-        s.t_train_fwd,
-        s.t_backward,
-        s.explained_var,
-        s.ent_coef
-    )
-}
-
-/// A parsed metrics row (the columns the plots and summaries use).
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct MetricsRow {
-    /// Update index.
-    pub update: u64,
-    /// Environment steps.
-    pub env_steps: u64,
-    /// Wall seconds.
-    pub wall_s: f64,
-    /// Mean per-agent return.
-    pub mean_return: f64,
-    /// Success.
-    pub success: f64,
-    /// Entropy.
-    pub entropy: f64,
-}
-
-/// Reads `metrics.csv` (missing file = no rows).
+/// Reads the run folder's `metrics.csv` (missing file = no rows).
 pub fn read_metrics(dir: &Path) -> Result<Vec<MetricsRow>, RunError> {
     let path = dir.join(files::METRICS);
-    let text = match fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(io(&path)(e)),
-    };
-    let mut rows = Vec::new();
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() < 10 {
-            continue;
-        }
-        let num = |i: usize| f[i].parse::<f64>().unwrap_or(f64::NAN);
-        rows.push(MetricsRow {
-            update: f[0].parse().unwrap_or(0),
-            env_steps: f[1].parse().unwrap_or(0),
-            wall_s: num(3),
-            mean_return: num(5),
-            success: num(6),
-            entropy: num(9),
-        });
+    match fs::read_to_string(&path) {
+        Ok(text) => Ok(metrics::parse(&text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(io(&path)(e)),
     }
-    Ok(rows)
+}
+
+/// Draws the run folder's `curves.png` from its `metrics.csv` (written to a temporary file
+/// first, then renamed into place).
+pub fn draw_curves(dir: &Path) -> Result<(), String> {
+    let rows = read_metrics(dir).map_err(|e| e.to_string())?;
+    let tmp = dir.join(".curves.tmp.png");
+    crate::plot::curves_to(&rows, &tmp, &dir.display().to_string())?;
+    fs::rename(&tmp, dir.join(files::CURVES)).map_err(|e| e.to_string())
 }
 
 /// Loads `config.json` of a run folder.
@@ -456,7 +404,7 @@ pub fn train_loop_limited(
         let last = learner.env_steps() >= cfg.steps;
         if last || stats.update % cfg.checkpoint_every.max(1) as u64 == 0 {
             save_checkpoint(dir, learner)?;
-            if let Err(e) = crate::plot::curves(dir) {
+            if let Err(e) = draw_curves(dir) {
                 eprintln!("warning: could not draw {}: {e}", files::CURVES);
             }
         }
