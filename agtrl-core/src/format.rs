@@ -20,6 +20,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{AttentionKind, MAX_LAYERS, ModelConfig};
 use crate::error::{LoadError, WriteError};
+use crate::le::{u16_at, u32_at};
+
+/// The f32 tensor view, defined with the other little-endian views in [`crate::le`].
+pub use crate::le::LeF32;
 
 /// The 8 bytes every weight file starts with.
 pub const MAGIC: [u8; 8] = *b"AGTRLNET";
@@ -346,91 +350,6 @@ pub fn expected_tensors(config: &ModelConfig) -> impl Iterator<Item = TensorKey>
         .chain([TensorKey::HeadWeight, TensorKey::HeadBias])
 }
 
-/// A borrowed run of little-endian f32 values (weights stay in flash; no alignment needed).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct LeF32<'a> {
-    bytes: &'a [u8],
-}
-
-impl<'a> LeF32<'a> {
-    /// A view over `bytes`; `None` unless the length is a multiple of 4.
-    pub const fn new(bytes: &'a [u8]) -> Option<Self> {
-        if bytes.len().is_multiple_of(4) {
-            Some(Self { bytes })
-        } else {
-            None
-        }
-    }
-
-    /// Number of f32 values.
-    pub const fn len(&self) -> usize {
-        self.bytes.len() / 4
-    }
-
-    /// `true` when the view holds no values.
-    pub const fn is_empty(&self) -> bool {
-        self.bytes.is_empty()
-    }
-
-    /// Value `i`, or `None` past the end.
-    pub fn get(&self, i: usize) -> Option<f32> {
-        let start = i.checked_mul(4)?;
-        let b = self.bytes.get(start..start.checked_add(4)?)?;
-        Some(f32::from_le_bytes(b.try_into().ok()?))
-    }
-
-    /// The values in order.
-    pub fn iter(&self) -> impl ExactSizeIterator<Item = f32> + Clone + 'a {
-        self.bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])))
-    }
-
-    /// Consecutive rows of `cols` values (a row-major matrix); empty when `cols` is 0.
-    pub fn rows(&self, cols: usize) -> impl Iterator<Item = LeF32<'a>> + 'a {
-        let chunk = cols.saturating_mul(4).max(4);
-        let bytes = if cols == 0 { &[][..] } else { self.bytes };
-        bytes.chunks_exact(chunk).map(|bytes| LeF32 { bytes })
-    }
-
-    /// Values `start..start + len` as a view, or `None` when out of range.
-    pub fn slice(&self, start: usize, len: usize) -> Option<Self> {
-        let a = start.checked_mul(4)?;
-        let b = a.checked_add(len.checked_mul(4)?)?;
-        Some(Self {
-            bytes: self.bytes.get(a..b)?,
-        })
-    }
-
-    /// The raw little-endian bytes.
-    pub const fn as_bytes(&self) -> &'a [u8] {
-        self.bytes
-    }
-
-    /// The values as a native `&[f32]`, zero-copy, when the bytes are 4-byte aligned on a
-    /// little-endian target (a validated model's tensors are 16-byte aligned within the file,
-    /// so a file placed at a 16-byte-aligned address qualifies); `None` otherwise, and then
-    /// the byte path ([`LeF32::get`], [`LeF32::iter`]) reads the same values.
-    #[inline]
-    pub fn as_f32s(&self) -> Option<&'a [f32]> {
-        #[cfg(target_endian = "little")]
-        {
-            bytemuck::try_cast_slice(self.bytes).ok()
-        }
-        #[cfg(not(target_endian = "little"))]
-        {
-            None
-        }
-    }
-
-    /// Value `i`, or `0.0` past the end (for kernels whose indices a validated model keeps in
-    /// range).
-    #[inline]
-    pub fn at(&self, i: usize) -> f32 {
-        self.get(i).unwrap_or(0.0)
-    }
-}
-
 // ---------------------------------------------------------------------------------------
 // CRC-32 (IEEE 802.3: reflected polynomial 0xEDB88320, init and final xor 0xFFFFFFFF).
 
@@ -535,16 +454,6 @@ const fn align_up(x: usize) -> Option<usize> {
     }
 }
 
-fn read_u16(bytes: &[u8], at: usize) -> Option<u16> {
-    let b = bytes.get(at..at.checked_add(2)?)?;
-    Some(u16::from_le_bytes([*b.first()?, *b.get(1)?]))
-}
-
-fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
-    let b = bytes.get(at..at.checked_add(4)?)?;
-    Some(u32::from_le_bytes(b.try_into().ok()?))
-}
-
 /// One tensor of a validated [`Container`]: its name, type, shape and borrowed data bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct TensorView<'a> {
@@ -594,16 +503,16 @@ impl<'a> Container<'a> {
         if preamble.get(..8) != Some(&MAGIC[..]) {
             return Err(LoadError::BadMagic);
         }
-        let version = read_u16(preamble, 8).ok_or(LoadError::Truncated)?;
+        let version = u16_at(preamble, 8).ok_or(LoadError::Truncated)?;
         if version != FORMAT_VERSION {
             return Err(LoadError::UnsupportedVersion(version));
         }
-        let flags = read_u16(preamble, 10).ok_or(LoadError::Truncated)?;
+        let flags = u16_at(preamble, 10).ok_or(LoadError::Truncated)?;
         if flags != 0 {
             return Err(LoadError::UnsupportedFlags(flags));
         }
-        let header_len = read_u32(preamble, 12).ok_or(LoadError::Truncated)? as usize;
-        let file_len_u32 = read_u32(preamble, 16).ok_or(LoadError::Truncated)?;
+        let header_len = u32_at(preamble, 12).ok_or(LoadError::Truncated)? as usize;
+        let file_len_u32 = u32_at(preamble, 16).ok_or(LoadError::Truncated)?;
         let file_len = file_len_u32 as usize;
         if file.len() < file_len {
             return Err(LoadError::Truncated);
@@ -614,7 +523,7 @@ impl<'a> Container<'a> {
                 actual: file.len(),
             });
         }
-        let stored = read_u32(preamble, 20).ok_or(LoadError::Truncated)?;
+        let stored = u32_at(preamble, 20).ok_or(LoadError::Truncated)?;
         let computed = file_checksum(file);
         if stored != computed {
             return Err(LoadError::ChecksumMismatch { stored, computed });

@@ -65,9 +65,15 @@
 //! * [`policy`]: [`policy::step`], [`policy::step_observation`], [`policy::sample`].
 //! * [`scratch`]: [`scratch::Scratch`], the caller-owned activation buffers.
 //! * [`kernels`]: the f32 slice kernels the forward pass is made of.
+//! * [`le`]: the little-endian views every tensor is read through in place ([`le::LeF32`],
+//!   [`le::I16s`], [`le::LeI64s`]) and the header's field reads.
 //! * [`error`]: [`error::LoadError`], [`error::StepError`], [`error::WriteError`].
 //! * [`graph`], [`obs`], [`rng`]: communication graph, observation matrix, PRNG.
-//! * [`quant`]: the int8 path (same loader and step API; the file's precision tag selects it).
+//! * [`quant`]: the int8 path (same loader and step API; the file's precision tag selects it):
+//!   [`quant::fixed`] (fixed-point requantization), [`quant::kernels`] (int8 linear kernels),
+//!   [`quant::dsp`] (the Armv7E-M assembly) and [`quant::model`], the int8 network in one file
+//!   per concern: its tensor schema (what the exporter writes), its load errors, the loader
+//!   into a validated [`quant::QModel`], the forward pass and the [`quant::Int8Scratch`].
 #![no_std]
 // `deny`, not `forbid`: quant::dsp alone allows it (register-only Armv7E-M asm).
 #![deny(unsafe_code)]
@@ -87,6 +93,7 @@ pub mod error;
 pub mod format;
 pub mod graph;
 pub mod kernels;
+pub mod le;
 pub mod model;
 pub mod obs;
 pub mod policy;

@@ -6,7 +6,8 @@
 
 use crate::config::{AttentionKind, MAX_LAYERS, ModelConfig};
 use crate::error::LoadError;
-use crate::format::{Container, DType, LayerTensor, LeF32, Precision, TensorKey, expected_tensors};
+use crate::format::{Container, DType, LayerTensor, Precision, TensorKey, expected_tensors};
+use crate::le::LeF32;
 
 /// The f32 weights of one layer. Shapes with `H = hidden`, `F = ffn`; PyTorch `[out, in]`.
 #[derive(Clone, Copy, Debug, Default)]

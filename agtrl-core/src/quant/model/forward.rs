@@ -31,7 +31,7 @@ use core::ops::Range;
 
 use super::{ActPoint, FFN_ROWS, Int8Scratch, LayerPoint, PROB_ONE, QModel, ScratchShortfall};
 use crate::config::{AttentionKind, MAX_ROWS};
-use crate::format::LeF32;
+use crate::le::LeF32;
 use crate::quant::fixed::{Multiplier64, QuantizedMultiplier, i64_to_f32, round_to_i32};
 use crate::quant::kernels::{LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
 use crate::quant::{ActQuant, BITS_16};
@@ -135,7 +135,11 @@ impl<'a> QModel<'a> {
             let x_rows = x.get_mut(r0 * h..).unwrap_or(&mut []);
             let res_rows = res_a.get_mut(r0..).unwrap_or(&mut []);
             for c in 0..h {
-                let wrow = emb.weights.0.get(2 * c * d..2 * (c + 1) * d).unwrap_or(&[]);
+                let wrow = emb
+                    .weights
+                    .as_bytes()
+                    .get(2 * c * d..2 * (c + 1) * d)
+                    .unwrap_or(&[]);
                 let bias = emb.bias.get(c);
                 let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
                 let scale = a_in.scale * emb.w_scale.at(c);

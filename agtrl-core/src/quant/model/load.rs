@@ -7,7 +7,8 @@ use super::schema::{NORM_TENSORS, sites};
 use super::{ACT_COLS, ActPoint, LayerPoint, PROB_ONE, QTensor, QuantLoadError, ScaleProblem};
 use super::{expected_int8_tensors, parse_int8_name};
 use crate::config::{AttentionKind, MAX_LAYERS, ModelConfig};
-use crate::format::{Container, LayerTensor, LeF32, TensorKey, TensorView};
+use crate::format::{Container, LayerTensor, TensorKey, TensorView};
+use crate::le::{I16s, LeF32, LeI64s};
 use crate::quant::fixed::{ACC64_LIMIT, MAX_SHIFT_64, QuantizedMultiplier, quantize_multiplier};
 use crate::quant::kernels::{I8s, LeI32s, LinearQ};
 use crate::quant::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
@@ -20,62 +21,6 @@ pub struct QLinear<'a> {
     pub linear: LinearQ<'a>,
     /// `[out]` f32 weight scales.
     pub w_scale: LeF32<'a>,
-}
-
-/// A borrowed run of little-endian `i16` values stored as raw bytes (any alignment).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct I16s<'a>(pub &'a [u8]);
-
-impl I16s<'_> {
-    /// Number of values.
-    #[inline]
-    pub fn len(self) -> usize {
-        self.0.len() / 2
-    }
-    /// `true` when empty.
-    #[inline]
-    pub fn is_empty(self) -> bool {
-        self.0.len() < 2
-    }
-    /// Value `i`, or `0` past the end (never reached on a validated model).
-    #[inline]
-    pub fn get(self, i: usize) -> i16 {
-        let at = i.wrapping_mul(2);
-        match at.checked_add(2).and_then(|end| self.0.get(at..end)) {
-            Some(&[a, b]) => i16::from_le_bytes([a, b]),
-            _ => 0,
-        }
-    }
-}
-
-/// A borrowed run of little-endian `i64` values stored as raw bytes (any alignment).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct LeI64s<'a>(pub &'a [u8]);
-
-impl LeI64s<'_> {
-    /// Number of values.
-    #[inline]
-    pub fn len(self) -> usize {
-        self.0.len() / 8
-    }
-    /// `true` when empty.
-    #[inline]
-    pub fn is_empty(self) -> bool {
-        self.0.len() < 8
-    }
-    /// Value `i`, or `0` past the end (never reached on a validated model).
-    #[inline]
-    pub fn get(self, i: usize) -> i64 {
-        let at = i.wrapping_mul(8);
-        match at
-            .checked_add(8)
-            .and_then(|end| self.0.get(at..end))
-            .and_then(|b| <[u8; 8]>::try_from(b).ok())
-        {
-            Some(b) => i64::from_le_bytes(b),
-            None => 0,
-        }
-    }
 }
 
 /// The embedding of a validated model: int16 weights, int64 biases (input zero point folded
@@ -101,17 +46,12 @@ impl QEmbed<'_> {
     #[inline]
     pub fn accumulate(&self, x: &[i16], c: usize) -> i64 {
         let k = self.in_features;
-        let row = self
-            .weights
-            .0
-            .get(2 * c * k..2 * (c + 1) * k)
-            .unwrap_or(&[]);
-        let (w, _) = row.as_chunks::<2>();
+        let row = self.weights.slice(c * k, k).unwrap_or_default();
         x.iter()
             .take(k)
-            .zip(w)
+            .zip(row.iter())
             .fold(self.bias.get(c), |acc, (xi, wi)| {
-                acc + i64::from(*xi) * i64::from(i16::from_le_bytes(*wi))
+                acc + i64::from(*xi) * i64::from(wi)
             })
     }
 }
@@ -255,7 +195,9 @@ impl<'a> QModel<'a> {
                 check_scale(QTensor::Scale(s.weight), ch, scale)?;
                 if s.wide {
                     // |acc| <= |b| + inp · 2^15 · 2^15 < 2^46 + 2^40 < 2^47 (inp <= 1024).
-                    if LeI64s(b).get(ch).unsigned_abs() >= BIAS64_LIMIT as u64 {
+                    if LeI64s::new(b).unwrap_or_default().get(ch).unsigned_abs()
+                        >= BIAS64_LIMIT as u64
+                    {
                         return Err(QuantLoadError::BiasOutOfRange {
                             tensor: QTensor::Values(s.bias),
                             channel: ch as u32,
@@ -306,8 +248,8 @@ impl<'a> QModel<'a> {
                 model.embed = QEmbed {
                     in_features: s.inp,
                     out_features: s.out,
-                    weights: I16s(w),
-                    bias: LeI64s(b),
+                    weights: I16s::new(w).unwrap_or_default(),
+                    bias: LeI64s::new(b).unwrap_or_default(),
                     requant: rq,
                     w_scale: ws,
                 };

@@ -16,9 +16,10 @@ mod load;
 mod schema;
 mod scratch;
 
+pub use crate::le::{I16s, LeI64s};
 pub use error::{QuantLoadError, ScaleProblem, ScratchShortfall};
 pub use forward::{LN_EPS, Phase, for_each_acc_i16_reference};
-pub use load::{I16s, LeI64s, QEmbed, QLayer, QLinear, QModel};
+pub use load::{QEmbed, QLayer, QLinear, QModel};
 pub use schema::{
     ACT_COLS, ACTIVATIONS, ActPoint, LayerPoint, LinearSite, POINTS_PER_LAYER, PROB_ONE, QTensor,
     REQUANT_SUFFIX, SCALE_SUFFIX, activation_count, expected_int8_tensors, linear_sites,
