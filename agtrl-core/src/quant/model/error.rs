@@ -61,7 +61,7 @@ pub enum QuantLoadError {
     },
     /// An activation point's width is neither 8 nor 16.
     BadBits {
-        /// Row of the activation point in [`ACTIVATIONS`].
+        /// Row of the activation point in [`super::ACTIVATIONS`].
         point: u32,
     },
     /// An int8-weight site's int32 accumulator could overflow:
@@ -75,7 +75,7 @@ pub enum QuantLoadError {
     /// An activation zero point is not an integer in `-128..=127` (8 bits) or not `0`
     /// (16 bits).
     BadZeroPoint {
-        /// Row of the activation point in [`ACTIVATIONS`].
+        /// Row of the activation point in [`super::ACTIVATIONS`].
         point: u32,
     },
     /// A requantization shift is outside `-31..=30` (`-31..=7` for the embedding's 64-bit

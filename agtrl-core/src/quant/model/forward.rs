@@ -339,7 +339,7 @@ impl<'a> QModel<'a> {
 
 /// The portable scalar definition of [`LinearQ::for_each_acc_i16`] (same visits, same
 /// values; in row-major order). Both wrap on overflow; the loader has proven that none
-/// happens on a validated model ([`acc_fits_i32`]).
+/// happens on a validated model ([`crate::quant::acc_fits_i32`]).
 pub fn for_each_acc_i16_reference(
     lin: &LinearQ<'_>,
     input: &[i16],
