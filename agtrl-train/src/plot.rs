@@ -1,5 +1,6 @@
 //! Learning curves (plotters PNG): mean per-agent return and the success metric against
-//! environment steps, from a run folder's `metrics.csv`.
+//! environment steps, from a run folder's `metrics.csv`. Text is drawn with the font
+//! bundled in agtrl-study ([`agtrl_study::figures::FONT`]).
 
 use std::path::Path;
 
@@ -36,6 +37,8 @@ pub fn curves(dir: &Path) -> Result<(), String> {
 
 /// Draws the curves of `rows` into `out`.
 pub fn curves_to(rows: &[MetricsRow], out: &Path, title: &str) -> Result<(), String> {
+    // Text uses the font bundled in agtrl-study, never a system font.
+    agtrl_study::figures::register_font()?;
     let root = BitMapBackend::new(out, (1000, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let panels = root.split_evenly((1, 2));

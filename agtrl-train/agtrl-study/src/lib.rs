@@ -1,6 +1,8 @@
 //! Experiment grids for agtrl and the statistics to read them.
 //!
-//! [`stats`] holds the paired tests behind `agtrl stats` (t-test, exact Wilcoxon, Friedman,
+//! [`study`] reads a study file (experiments × seeds × evaluation conditions), plans its runs
+//! with their states and shards; [`report`] turns finished run folders into tables and
+//! [`figures`]. [`stats`] holds the paired tests behind `agtrl stats` (t-test, exact Wilcoxon, Friedman,
 //! Nemenyi, t-intervals, IQM with a bootstrap interval, probability of improvement), checked
 //! against scipy and scikit-posthocs on committed fixtures. The crate has no burn
 //! dependency: the trainer (`agtrl-train`) calls into it.
@@ -17,4 +19,7 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod figures;
+pub mod report;
 pub mod stats;
+pub mod study;
