@@ -21,5 +21,6 @@
 
 pub mod figures;
 pub mod report;
+pub mod runner;
 pub mod stats;
 pub mod study;

@@ -257,3 +257,155 @@ fn bad_study_files_are_typed_errors() {
         Err(StudyError::Read { .. })
     ));
 }
+
+/// A stand-in trainer: `train` writes a finished run folder (or, without `--resume` on a
+/// folder that holds a run, fails as `agtrl train` does); `eval` writes the JSON.
+fn fake_exec(
+    log: &std::sync::Mutex<Vec<String>>,
+) -> impl Fn(&agtrl_study::runner::Command) -> Result<(), String> + Sync + '_ {
+    move |(cmd, args): &agtrl_study::runner::Command| {
+        let get = |flag: &str| {
+            args.iter()
+                .position(|a| a == flag)
+                .map(|i| args[i + 1].clone())
+        };
+        log.lock()
+            .expect("log")
+            .push(format!("{cmd} {}", args.join(" ")));
+        match *cmd {
+            "train" => {
+                let out = PathBuf::from(get("--out").expect("--out"));
+                let resume = args.iter().any(|a| a == "--resume");
+                if out.join("config.json").exists() != resume {
+                    return Err(format!("{}: resume mismatch", out.display()));
+                }
+                std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
+                let steps = get("--steps").expect("--steps");
+                std::fs::write(out.join("config.json"), format!(r#"{{"steps": {steps}}}"#))
+                    .map_err(|e| e.to_string())?;
+                std::fs::write(
+                    out.join("metrics.csv"),
+                    format!("h\n1,{steps},0,0,1,-5.0,0.5\n"),
+                )
+                .map_err(|e| e.to_string())?;
+                std::fs::write(out.join("model.safetensors"), "m").map_err(|e| e.to_string())
+            }
+            "eval" => {
+                let p = get("--json").expect("--json");
+                std::fs::write(
+                    p,
+                    r#"{"episodes": 10, "mean_return": -6.0, "std_return": 1.0, "success": 0.5, "success_name": "POL"}"#,
+                )
+                .map_err(|e| e.to_string())
+            }
+            other => Err(format!("unexpected command {other}")),
+        }
+    }
+}
+
+#[test]
+fn runner_completes_missing_work_resumes_partial_runs_and_then_does_nothing() {
+    use agtrl_study::runner::{RunOptions, run};
+    let t = tempfile::tempdir().expect("tmp");
+    let runs = t.path().join("runs");
+    copy_dir(&fixture().join("runs"), &runs);
+    let st = study();
+    let plan = st.plan(&runs).expect("plan");
+    let log = std::sync::Mutex::new(Vec::new());
+    let exec = fake_exec(&log);
+    // Two shards of two workers each: together they cover the plan.
+    for k in 0..2 {
+        let shard = plan.shard(k, 2).expect("shard");
+        let o = run(
+            &shard,
+            RunOptions {
+                time_limit: None,
+                jobs: 2,
+            },
+            &exec,
+        );
+        assert!(o.failures.is_empty(), "{:?}", o.failures);
+    }
+    let mut calls = log.lock().expect("log").clone();
+    calls.sort();
+    // Trained: agtrl seed 3 (partial → --resume) and mlp seed 3 (missing → fresh).
+    let trains: Vec<&String> = calls.iter().filter(|c| c.starts_with("train")).collect();
+    assert_eq!(trains.len(), 2, "{calls:?}");
+    assert!(trains.iter().any(|c| c.contains("seed-3")
+        && c.contains("--ablation no-graph")
+        && !c.contains("--resume")));
+    assert!(
+        trains
+            .iter()
+            .any(|c| c.contains("agtrl/seed-3") && c.contains("--resume"))
+    );
+    // Evaluations: agtrl seed 2's drop_edges=1, and both conditions of the two trained runs.
+    let evals: Vec<&String> = calls.iter().filter(|c| c.starts_with("eval")).collect();
+    assert_eq!(evals.len(), 5, "{calls:?}");
+    assert!(evals.iter().any(|c| c.contains("agtrl/seed-2")
+        && c.contains("--drop-edges 1")
+        && c.contains("--seed 1")));
+    assert!(
+        plan.runs.iter().map(RunStatus::read).all(|s| s.complete()),
+        "{}",
+        render_status(&plan.runs.iter().map(RunStatus::read).collect::<Vec<_>>())
+    );
+    log.lock().expect("log").clear();
+    let all: Vec<_> = plan.runs.iter().collect();
+    let o = run(
+        &all,
+        RunOptions {
+            time_limit: None,
+            jobs: 1,
+        },
+        &exec,
+    );
+    assert_eq!((o.trained, o.evaluated, o.stopped), (0, 0, 0));
+    assert!(log.lock().expect("log").is_empty());
+}
+
+#[test]
+fn runner_stops_at_the_time_limit_and_reports_failures() {
+    use agtrl_study::runner::{RunOptions, run};
+    use std::time::Duration;
+    let t = tempfile::tempdir().expect("tmp");
+    let plan = study().plan(&t.path().join("runs")).expect("plan");
+    let all: Vec<_> = plan.runs.iter().collect();
+    let calls = std::sync::Mutex::new(0usize);
+    let o = run(
+        &all,
+        RunOptions {
+            time_limit: Some(Duration::ZERO),
+            jobs: 1,
+        },
+        &|_| {
+            *calls.lock().expect("n") += 1;
+            Ok(())
+        },
+    );
+    assert_eq!((o.stopped, *calls.lock().expect("n")), (6, 0));
+    let o = run(
+        &all[..2],
+        RunOptions {
+            time_limit: None,
+            jobs: 1,
+        },
+        &|_| Err("boom".to_string()),
+    );
+    assert_eq!(o.failures.len(), 2);
+    assert!(o.failures[0].1.contains("boom"));
+    // A trainer that returns without finishing is a failure, not an endless loop.
+    let o = run(
+        &all[..1],
+        RunOptions {
+            time_limit: None,
+            jobs: 1,
+        },
+        &|_| Ok(()),
+    );
+    assert!(
+        o.failures[0].1.contains("without finishing"),
+        "{:?}",
+        o.failures
+    );
+}
