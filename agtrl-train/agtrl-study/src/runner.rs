@@ -137,10 +137,11 @@ pub fn run(
     let queue = Mutex::new(runs.iter().copied().collect::<VecDeque<_>>());
     let out = Mutex::new(RunOutcome::default());
     let worker = || {
-        while let Some(r) = {
-            let next = queue.lock().expect("queue").pop_front();
-            next
-        } {
+        loop {
+            // The lock is released before the run starts.
+            let Some(r) = queue.lock().expect("queue").pop_front() else {
+                break;
+            };
             match one_run(r, deadline, exec, &out) {
                 Ok(Step::Done) => {}
                 Ok(Step::OutOfTime) => out.lock().expect("outcome").stopped += 1,
