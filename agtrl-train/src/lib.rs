@@ -38,6 +38,7 @@ pub mod model;
 pub mod plot;
 pub mod run;
 pub mod store;
+pub mod study;
 pub mod summary;
 pub mod training;
 pub mod vd;

@@ -6,6 +6,8 @@
 //! agtrl plot --run runs/spread-42
 //! agtrl summary runs/spread-42 runs/spread-123 runs/spread-456
 //! agtrl replay-trace shared/fixtures/mpe/*.json
+//! agtrl study run studies/tiny.toml --shard 0/2 && agtrl study report studies/tiny.toml
+//! agtrl stats scores.json
 //! ```
 
 use std::path::PathBuf;
@@ -92,6 +94,55 @@ enum Cmd {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Paired statistics of per-seed scores (t-test, exact Wilcoxon, Friedman, Nemenyi,
+    /// 95 % CI, IQM, probability of improvement) as JSON.
+    Stats {
+        /// `{"higher_is_better": true, "scores": {"METHOD": [..], ..}, "reference": "METHOD"}`.
+        file: PathBuf,
+    },
+    /// Studies: grids of runs and evaluations described by `studies/<name>.toml`.
+    #[command(subcommand)]
+    Study(StudyCmd),
+}
+
+#[derive(Subcommand)]
+enum StudyCmd {
+    /// Every run and evaluation of the study with its state (missing, partial, done).
+    Plan(StudyAt),
+    /// Train or resume and evaluate what is missing.
+    Run {
+        #[command(flatten)]
+        at: StudyAt,
+        /// Only the runs with index mod N = K (0 <= K < N), e.g. a Slurm array task.
+        #[arg(long, value_name = "K/N", value_parser = agtrl_study::study::parse_shard)]
+        shard: Option<(usize, usize)>,
+        /// Start no training chunk, run or evaluation after this many minutes.
+        #[arg(long, value_name = "M")]
+        time_limit_min: Option<f64>,
+        /// Runs trained at the same time (worker threads).
+        #[arg(long, value_name = "J", default_value_t = 1)]
+        jobs: usize,
+    },
+    /// Tables (Markdown, CSV, JSON) and PNG figures into RESULTS/<study>/.
+    Report {
+        #[command(flatten)]
+        at: StudyAt,
+        /// Results folder.
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// Regenerate from RESULTS/<study>/summaries.json alone (no run folders needed).
+        #[arg(long)]
+        from_summaries: bool,
+    },
+}
+
+#[derive(Args)]
+struct StudyAt {
+    /// The study file (e.g. studies/tiny.toml).
+    study: PathBuf,
+    /// Folder holding the studies' run folders (RUNS/<study>/<experiment>/seed-<s>).
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
 }
 
 #[derive(Args)]
@@ -276,7 +327,19 @@ fn parse_ablation(s: &str) -> Result<agtrl_train::config::Ablation, String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.cmd {
+    match dispatch(cli.cmd) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Runs one parsed command: `main`, and `agtrl study run` for every `train` and `eval` it
+/// needs (so a study's run is exactly the `agtrl train` / `agtrl eval` command line).
+fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Train(a) => {
             let mut cfg = agtrl_train::config::TrainConfig::new(
                 &a.env,
@@ -344,10 +407,9 @@ fn main() -> ExitCode {
                 }
                 a.vd.apply(&mut cfg.vd, a.lr, a.gamma, a.n_envs, a.head_gain);
             } else if a.vd.any() {
-                eprintln!(
-                    "error: the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need --algo vd, vd:qmix or vd:transformer"
+                anyhow::bail!(
+                    "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need --algo vd, vd:qmix or vd:transformer"
                 );
-                return ExitCode::FAILURE;
             }
             cfg.view.radius = a.radius;
             if let Some(v) = a.fov {
@@ -382,8 +444,7 @@ fn main() -> ExitCode {
                 || a.bc_noise.is_some()
                 || a.bc_lr.is_some()
             {
-                eprintln!("error: --bc-episodes/--bc-epochs/--bc-noise/--bc-lr need --warm-start");
-                return ExitCode::FAILURE;
+                anyhow::bail!("--bc-episodes/--bc-epochs/--bc-noise/--bc-lr need --warm-start");
             }
             if let Some(v) = a.checkpoint_every {
                 cfg.checkpoint_every = v;
@@ -439,12 +500,32 @@ fn main() -> ExitCode {
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
         Cmd::BenchBackend { iters, minibatch } => cli::bench_backend(iters, minibatch),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
+        Cmd::Stats { file } => agtrl_train::study::stats(&file),
+        Cmd::Study(StudyCmd::Plan(a)) => agtrl_train::study::plan(&a.study, &a.runs),
+        Cmd::Study(StudyCmd::Run {
+            at,
+            shard,
+            time_limit_min,
+            jobs,
+        }) => agtrl_train::study::run(
+            &at.study,
+            &at.runs,
+            shard,
+            time_limit_min,
+            jobs,
+            &|(cmd, args): &agtrl_study::runner::Command| {
+                let argv = std::iter::once("agtrl")
+                    .chain(std::iter::once(*cmd))
+                    .map(String::from)
+                    .chain(args.iter().cloned());
+                let cli = Cli::try_parse_from(argv).map_err(|e| e.to_string())?;
+                dispatch(cli.cmd).map_err(|e| format!("{e:#}"))
+            },
+        ),
+        Cmd::Study(StudyCmd::Report {
+            at,
+            results,
+            from_summaries,
+        }) => agtrl_train::study::report(&at.study, &at.runs, &results, from_summaries),
     }
 }
