@@ -1,7 +1,8 @@
 //! Experiment grids for agtrl and the statistics to read them.
 //!
 //! [`study`] reads a study file (experiments × seeds × evaluation conditions), plans its runs
-//! with their states and shards; [`report`] turns finished run folders into tables and
+//! with their states and shards; [`runner`] trains and evaluates what a shard misses through
+//! a command callback (the `agtrl` binary's `train` / `eval`); [`report`] turns finished run folders into tables and
 //! [`figures`]. [`stats`] holds the paired tests behind `agtrl stats` (t-test, exact Wilcoxon, Friedman,
 //! Nemenyi, t-intervals, IQM with a bootstrap interval, probability of improvement), checked
 //! against scipy and scikit-posthocs on committed fixtures. The crate has no burn
