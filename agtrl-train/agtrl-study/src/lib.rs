@@ -1,12 +1,13 @@
 //! Experiment grids for agtrl and the statistics to read them.
 //!
-//! [`study`] reads a study file (experiments × seeds × evaluation conditions), plans its runs
-//! with their states and shards; [`runner`] trains and evaluates what a shard misses through
-//! a command callback (the `agtrl` binary's `train` / `eval`); [`report`] turns finished run folders into tables and
-//! [`figures`]. [`stats`] holds the paired tests behind `agtrl stats` (t-test, exact Wilcoxon, Friedman,
-//! Nemenyi, t-intervals, IQM with a bootstrap interval, probability of improvement), checked
-//! against scipy and scikit-posthocs on committed fixtures. The crate has no burn
-//! dependency: the trainer (`agtrl-train`) calls into it.
+//! [`study`] reads a study file (experiments × seeds × evaluation conditions) and plans its
+//! runs with their states and shards; [`runner`] trains and evaluates what a shard misses
+//! through a command callback (the `agtrl` binary's `train` / `eval`); [`report`] turns
+//! finished run folders into tables and [`figures`]. [`stats`] holds the paired tests behind
+//! `agtrl stats` (t-test, exact Wilcoxon, Friedman, Nemenyi, t-intervals, IQM with a
+//! bootstrap interval, probability of improvement), checked against scipy and
+//! scikit-posthocs on committed fixtures. The crate has no burn dependency: the trainer
+//! (`agtrl-train`) calls into it.
 //!
 //! ```
 //! use agtrl_study::stats::{iqm, wilcoxon};
