@@ -26,6 +26,11 @@ fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
     if cfg.steps == 0 {
         bail!("--steps must be > 0");
     }
+    if cfg.has(crate::config::Ablation::NoGraph) && cfg.view.dropout > 0.0 {
+        bail!(
+            "--dropout cannot apply to --ablation no-graph: the w/o Graph MLP reads the flat observation, which has no communication graph to drop edges from"
+        );
+    }
     let p = &cfg.ppo;
     if p.n_envs == 0 || p.rollout_len == 0 || p.epochs == 0 || p.minibatches == 0 {
         bail!("--n-envs, --rollout-len, --epochs and --minibatches must all be > 0");
@@ -305,6 +310,14 @@ pub fn eval(
         bail!("--comm-dropout must be in [0, 1], got {p}");
     }
     let cfg = run::load_config(run_dir)?;
+    if cfg.has(crate::config::Ablation::NoGraph)
+        && (ov.comm_dropout.is_some() || ov.drop_edges.is_some())
+    {
+        bail!(
+            "{}: --comm-dropout and --drop-edges cannot apply to a w/o Graph run: its MLP reads the flat observation, which has no communication graph",
+            run_dir.display()
+        );
+    }
     let mut envs = build_envs(&cfg, ov, episodes.min(25))
         .context("cannot build the evaluation environment")?;
     let device = crate::backend::device();

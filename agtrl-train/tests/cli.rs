@@ -334,3 +334,27 @@ fn replay_trace_on_the_mpe_fixtures() {
     assert!(!r.status.success());
     std::fs::remove_file(bad).ok();
 }
+
+/// The w/o Graph MLP reads the flat observation: communication perturbations cannot reach
+/// it, so asking for them is an error (training dropout and evaluation drops alike), never a
+/// silently unperturbed number.
+#[test]
+fn graph_perturbations_are_refused_for_the_no_graph_mlp() {
+    let dir = tmp("no-graph-perturb");
+    std::fs::remove_dir_all(&dir).ok();
+    let r = tiny(&dir, "50", &["--ablation", "no-graph", "--dropout", "0.2"]);
+    assert!(!r.status.success());
+    assert!(stderr(&r).contains("--dropout cannot apply"), "{}", stderr(&r));
+    assert!(!dir.join("config.json").exists(), "a refused run wrote a folder");
+    let r = tiny(&dir, "50", &["--ablation", "no-graph"]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let run = dir.to_str().unwrap();
+    for flag in [["--drop-edges", "1"], ["--comm-dropout", "0.3"]] {
+        let r = agtrl(&["eval", "--run", run, "--episodes", "2", flag[0], flag[1]]);
+        assert!(!r.status.success(), "{flag:?} accepted");
+        assert!(stderr(&r).contains("cannot apply to a w/o Graph run"), "{}", stderr(&r));
+    }
+    let r = agtrl(&["eval", "--run", run, "--episodes", "2"]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    std::fs::remove_dir_all(&dir).ok();
+}
