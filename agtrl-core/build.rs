@@ -3,9 +3,13 @@
 //! does not report `target_feature = "dsp"` (ARM target features are unstable), so the target
 //! name decides: every `thumbv7em-*` target has the extension. A nightly compiler that does
 //! report the feature (e.g. a Cortex-M33 with `-C target-feature=+dsp`) also enables it.
+//!
+//! Sets `cfg(agtrl_avx2)` on x86-64 when the AVX2 + FMA kernels of `simd::x86` can be used:
+//! with the `std` feature (run-time detection) or when the build enables both features.
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(agtrl_dsp)");
     println!("cargo::rustc-check-cfg=cfg(agtrl_soft_float)");
+    println!("cargo::rustc-check-cfg=cfg(agtrl_avx2)");
     println!("cargo::rerun-if-changed=build.rs");
     let target = std::env::var("TARGET").unwrap_or_default();
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
@@ -19,5 +23,10 @@ fn main() {
     // (integer bit manipulation) instead of its convert-and-compare form (same results).
     if arch == "arm" && !target.ends_with("eabihf") {
         println!("cargo::rustc-cfg=agtrl_soft_float");
+    }
+    let has = |f: &str| features.split(',').any(|x| x == f);
+    let std_feature = std::env::var_os("CARGO_FEATURE_STD").is_some();
+    if arch == "x86_64" && (std_feature || (has("avx2") && has("fma"))) {
+        println!("cargo::rustc-cfg=agtrl_avx2");
     }
 }

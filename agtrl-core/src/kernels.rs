@@ -2,6 +2,11 @@
 //! file (little-endian bytes, any alignment; read as native `&[f32]` when 4-byte aligned);
 //! activations are plain `f32` slices.
 //!
+//! On x86-64 hosts with the `std` feature (or an AVX2 + FMA build), [`linear`],
+//! [`layer_norm`], [`softmax_weights`] and [`weighted_sum`] run the AVX2 + FMA kernels of
+//! [`crate::simd`] when the CPU has them; the `*_portable` functions are the portable code
+//! every other target runs and the oracle the SIMD kernels are tested against.
+//!
 //! The kernels never panic: where lengths disagree they work on the common prefix (`zip`
 //! semantics). [`crate::model::Model::from_bytes`] has checked every weight shape and
 //! [`crate::policy::step`] every input length before they run, so in the forward pass lengths
@@ -63,6 +68,17 @@ fn dot_bytes(bytes: &[u8], x: &[f32]) -> f32 {
 /// `out[o] = bias[o] + Σ_i w[o, i] · x[i]`: a PyTorch `Linear` on one row, with `w` row-major
 /// `[out.len(), x.len()]` (PyTorch's `[out, in]`).
 pub fn linear(x: &[f32], w: LeF32<'_>, bias: LeF32<'_>, out: &mut [f32]) {
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect() {
+        // Aligned or not, the same loads (so a misaligned model gives the same bits).
+        isa.linear(x, w.as_bytes(), bias.as_bytes(), out);
+        return;
+    }
+    linear_portable(x, w, bias, out);
+}
+
+/// [`linear`] in portable code: the same sums on every target (bit for bit).
+pub fn linear_portable(x: &[f32], w: LeF32<'_>, bias: LeF32<'_>, out: &mut [f32]) {
     if let (Some(wf), Some(bf), false) = (w.as_f32s(), bias.as_f32s(), x.is_empty()) {
         #[cfg(target_arch = "arm")]
         for ((o, row), b) in out.iter_mut().zip(wf.chunks_exact(x.len())).zip(bf) {
@@ -149,6 +165,16 @@ pub fn add_assign(x: &mut [f32], y: &[f32]) {
 /// PyTorch `LayerNorm` over `x` in place: `(x - mean) / sqrt(var + eps) · gain + bias` with
 /// the biased variance.
 pub fn layer_norm(x: &mut [f32], gain: LeF32<'_>, bias: LeF32<'_>, eps: f32) {
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect() {
+        isa.layer_norm(x, gain.as_bytes(), bias.as_bytes(), eps);
+        return;
+    }
+    layer_norm_portable(x, gain, bias, eps);
+}
+
+/// [`layer_norm`] in portable code.
+pub fn layer_norm_portable(x: &mut [f32], gain: LeF32<'_>, bias: LeF32<'_>, eps: f32) {
     let n = x.len() as f32;
     if x.is_empty() {
         return;
@@ -184,6 +210,25 @@ pub fn row_window(m: &[f32], stride: usize, k: usize, offset: usize, width: usiz
 /// `row_window(keys, stride, k, offset, q.len())`. Subtracting the max keeps `exp` finite.
 /// Returns `false` (all weights 0) when `allow` permits no key.
 pub fn softmax_weights(
+    q: &[f32],
+    keys: &[f32],
+    stride: usize,
+    offset: usize,
+    allow: u64,
+    scale: f32,
+    weights: &mut [f32],
+) -> bool {
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+        && let Some(any) = isa.softmax_weights(q, keys, stride, offset, allow, scale, weights)
+    {
+        return any;
+    }
+    softmax_weights_portable(q, keys, stride, offset, allow, scale, weights)
+}
+
+/// [`softmax_weights`] in portable code (`libm::expf`).
+pub fn softmax_weights_portable(
     q: &[f32],
     keys: &[f32],
     stride: usize,
@@ -246,6 +291,25 @@ pub fn uniform_weights(allow: u64, weights: &mut [f32]) -> bool {
 /// `out = Σ_k weights[k] · value_k` with value `k` = `row_window(values, stride, k, offset,
 /// out.len())`; zero-weight rows are skipped.
 pub fn weighted_sum(
+    weights: &[f32],
+    values: &[f32],
+    stride: usize,
+    offset: usize,
+    out: &mut [f32],
+) {
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+        && isa
+            .weighted_sum(weights, values, stride, offset, out)
+            .is_some()
+    {
+        return;
+    }
+    weighted_sum_portable(weights, values, stride, offset, out);
+}
+
+/// [`weighted_sum`] in portable code.
+pub fn weighted_sum_portable(
     weights: &[f32],
     values: &[f32],
     stride: usize,

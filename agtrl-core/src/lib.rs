@@ -67,6 +67,7 @@
 //! * [`kernels`]: the f32 slice kernels the forward pass is made of.
 //! * [`error`]: [`error::LoadError`], [`error::StepError`], [`error::WriteError`].
 //! * [`graph`], [`obs`], [`rng`]: communication graph, observation matrix, PRNG.
+//! * [`simd`]: which host kernels run (AVX2 + FMA with the `std` feature on x86-64).
 //! * [`quant`]: the int8 path (same loader and step API; the file's precision tag selects it).
 #![no_std]
 // `deny`, not `forbid`: quant::dsp alone allows it (register-only Armv7E-M asm).
@@ -82,6 +83,9 @@
     )
 )]
 
+#[cfg(feature = "std")]
+extern crate std;
+
 pub mod config;
 pub mod error;
 pub mod format;
@@ -93,3 +97,4 @@ pub mod policy;
 pub mod quant;
 pub mod rng;
 pub mod scratch;
+pub mod simd;

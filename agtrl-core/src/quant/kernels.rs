@@ -592,6 +592,11 @@ impl LinearQ<'_> {
             .get(..end * k)
             .unwrap_or(&[])
             .as_chunks::<4>();
+        #[cfg(agtrl_avx2)]
+        if fast && c0 < end && k.is_multiple_of(16) && self.requant_avx2(input, rows, c0..end, out)
+        {
+            return;
+        }
         if !fast || c0 >= end {
             let (lin, c0) = (*self, c0);
             self.tiles(input, rows, channels, |r, c, acc| {
@@ -604,6 +609,61 @@ impl LinearQ<'_> {
             16 => self.requant_fixed::<16>(xs, ws, c0..end, out),
             _ => self.requant_any(xs, ws, k4, c0..end, out),
         }
+    }
+
+    /// x86-64 with AVX2: [`LinearQ::requant_i16`] for `in_features = 16·k16` with the
+    /// accumulators of [`crate::simd`]'s `madd` kernel (exact integer sums, so the same values
+    /// as the portable tiles), each requantized by the same [`Requant::apply`] and stored by
+    /// the same clamp. `false` (nothing written) without the CPU features or with a
+    /// misaligned bias tensor.
+    #[cfg(agtrl_avx2)]
+    fn requant_avx2(
+        &self,
+        input: &[i16],
+        rows: usize,
+        channels: Range<usize>,
+        out: &mut OutCodes<'_>,
+    ) -> bool {
+        /// Channels per accumulator block.
+        const GROUP: usize = 8;
+        /// Rows per accumulator block.
+        const ROWS: usize = 64;
+        let Some(isa) = crate::simd::x86::Avx2Fma::detect() else {
+            return false;
+        };
+        let Some(bias) = self.bias.as_i32s() else {
+            return false;
+        };
+        let k16 = self.in_features / 16;
+        let (xs, _) = input.as_chunks::<16>();
+        let (ws, _) = self.weights.0.as_chunks::<16>();
+        let xs = xs.get(..rows * k16).unwrap_or(&[]);
+        let c0 = channels.start;
+        let mut acc = [0i32; GROUP * ROWS];
+        let mut g = channels.start;
+        while g < channels.end {
+            let ge = (g + GROUP).min(channels.end);
+            let (Some(w), Some(b)) = (ws.get(g * k16..ge * k16), bias.get(g..ge)) else {
+                return false;
+            };
+            let q: [Requant; GROUP] = core::array::from_fn(|j| {
+                let c = g + j;
+                Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1))
+            });
+            let nc = ge - g;
+            for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
+                let nr = xb.len() / k16;
+                let a = acc.get_mut(..nr * nc).unwrap_or_default();
+                isa.accumulate_i16(xb, k16, w, b, a);
+                for (i, row) in a.chunks_exact(nc).enumerate() {
+                    for ((j, &v), q) in row.iter().enumerate().zip(&q) {
+                        out.put(blk * ROWS + i, g + j - c0, q.apply(v));
+                    }
+                }
+            }
+            g = ge;
+        }
+        true
     }
 
     /// The fast path of [`LinearQ::requant_i16`] for `in_features = 4·K4`: per channel, blocks

@@ -1,0 +1,868 @@
+//! AVX2 + FMA kernels (x86-64), reached only through [`Avx2Fma`], a token that exists only
+//! when the CPU has both features.
+//!
+//! # The unsafe rule of this module
+//! `unsafe` appears in exactly two forms, each block commented:
+//! 1. calling a `#[target_feature(enable = "avx2,fma")]` function from a method of
+//!    [`Avx2Fma`]: sound because a value of that type is only ever made by
+//!    [`Avx2Fma::detect`], after the CPU (or the compiler's target) has been shown to have
+//!    both features;
+//! 2. unaligned loads and stores (`loadu` / `storeu` / `maskload`) through pointers taken
+//!    from a reference to an array of exactly the lanes touched (`&[f32; 8]`, `&[i16; 16]`,
+//!    ...), or — for `maskload` — from a slice at least as long as the lanes the mask
+//!    enables (masked-off lanes are not accessed, Intel SDM Vol. 2 `VMASKMOV`).
+//!
+//! Everything else — arithmetic intrinsics inside `#[target_feature]` functions — is safe
+//! Rust. The crate denies `unsafe_code`; this module alone allows it.
+#![allow(unsafe_code)]
+
+use core::arch::x86_64::*;
+#[cfg(all(
+    feature = "std",
+    not(all(target_feature = "avx2", target_feature = "fma"))
+))]
+use core::sync::atomic::{AtomicU8, Ordering};
+
+/// Proof that the CPU running this code has AVX2 and FMA. Only [`Avx2Fma::detect`] makes one.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Avx2Fma(());
+
+/// The cached answer of the run-time check: 0 not asked yet, 1 no (or disabled), 2 yes.
+#[cfg(all(
+    feature = "std",
+    not(all(target_feature = "avx2", target_feature = "fma"))
+))]
+static DETECTED: AtomicU8 = AtomicU8::new(0);
+
+impl Avx2Fma {
+    /// The token when the CPU has AVX2 and FMA (and, with `std`, `AGTRL_SIMD` is not `off`).
+    #[inline]
+    pub(crate) fn detect() -> Option<Self> {
+        #[cfg(all(target_feature = "avx2", target_feature = "fma"))]
+        {
+            Some(Self(()))
+        }
+        #[cfg(all(
+            feature = "std",
+            not(all(target_feature = "avx2", target_feature = "fma"))
+        ))]
+        {
+            let yes = match DETECTED.load(Ordering::Relaxed) {
+                1 => false,
+                2 => true,
+                _ => {
+                    let off = std::env::var_os("AGTRL_SIMD").is_some_and(|v| v == "off");
+                    let yes = !off
+                        && std::is_x86_feature_detected!("avx2")
+                        && std::is_x86_feature_detected!("fma");
+                    DETECTED.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+                    yes
+                }
+            };
+            yes.then_some(Self(()))
+        }
+    }
+
+    /// `out[o] = bias[o] + Σ_i w[o, i] · x[i]` (`w` row-major `[out.len(), x.len()]`), for
+    /// `min(out.len(), bias.len(), w.len() / x.len())` outputs; see the module doc of
+    /// [`crate::simd`] for the rounding bound against [`crate::kernels::linear`].
+    /// `w` and `bias` are little-endian f32 bytes, any alignment.
+    pub(crate) fn linear(self, x: &[f32], w: &[u8], bias: &[u8], out: &mut [f32]) {
+        // SAFETY: `self` exists only when the CPU has AVX2 and FMA (type invariant).
+        unsafe { linear_avx2(x, w, bias, out) }
+    }
+
+    /// [`crate::kernels::layer_norm`] with 8-lane sums for the mean and the variance (the
+    /// normalisation of each element is the same operations as the portable kernel).
+    /// `gain` and `bias` are little-endian f32 bytes, any alignment.
+    pub(crate) fn layer_norm(self, x: &mut [f32], gain: &[u8], bias: &[u8], eps: f32) {
+        // SAFETY: as in `linear`.
+        unsafe { layer_norm_avx2(x, gain, bias, eps) }
+    }
+
+    /// [`crate::kernels::softmax_weights`] for 8-wide heads (`q.len() == 8`, `weights.len()
+    /// ≤ 64`): scores of 8 keys per reduction, the polynomial [`exp8`]. `None` (nothing
+    /// written) for other shapes; the caller then runs the portable kernel.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn softmax_weights(
+        self,
+        q: &[f32],
+        keys: &[f32],
+        stride: usize,
+        offset: usize,
+        allow: u64,
+        scale: f32,
+        weights: &mut [f32],
+    ) -> Option<bool> {
+        let q: &[f32; 8] = q.try_into().ok()?;
+        if weights.len() > 64 || !stride.is_multiple_of(8) || !offset.is_multiple_of(8) {
+            return None;
+        }
+        // Keys as 8-wide blocks: key `k` is block `k·stride/8 + offset/8` (missing keys read
+        // as zeros, like the portable kernel's empty windows).
+        let (keys, _) = keys.as_chunks::<8>();
+        let (stride8, offset8) = (stride / 8, offset / 8);
+        // SAFETY: as in `linear`.
+        Some(unsafe { softmax8_avx2(q, keys, stride8, offset8, allow, scale, weights) })
+    }
+
+    /// [`crate::kernels::weighted_sum`] with FMA (`out` in 8-lane blocks, the rest scalar),
+    /// for `out.len() ≤ 64`; `None` (nothing written) otherwise.
+    pub(crate) fn weighted_sum(
+        self,
+        weights: &[f32],
+        values: &[f32],
+        stride: usize,
+        offset: usize,
+        out: &mut [f32],
+    ) -> Option<()> {
+        if out.len() > 64 {
+            return None;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { weighted_sum_avx2(weights, values, stride, offset, out) };
+        Some(())
+    }
+
+    /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
+    #[cfg(test)]
+    pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
+        // SAFETY: as in `linear`.
+        unsafe { exp8_array(x) }
+    }
+
+    /// The int8 path's matrix kernel: for every row `r < rows` of `x` (`rows × k` int16,
+    /// row-major) and channel `c < n`, `acc[r·n + c] = bias[c] + Σ_i x[r, i]·w[c, i]` with
+    /// `w` int8 `[n, k]` row-major, `k` a multiple of 16. Integer sums: bit for bit the
+    /// portable kernel's (no overflow on a validated model, see [`crate::quant`]).
+    pub(crate) fn accumulate_i16(
+        self,
+        x: &[[i16; 16]],
+        k16: usize,
+        w: &[[u8; 16]],
+        bias: &[i32],
+        acc: &mut [i32],
+    ) {
+        // SAFETY: as in `linear`.
+        unsafe { accumulate_i16_avx2(x, k16, w, bias, acc) }
+    }
+}
+
+/// Loads 8 f32 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load(a: &[f32; 8]) -> __m256 {
+    // SAFETY: `a` is 8 readable f32 values; `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_ps(a.as_ptr()) }
+}
+
+/// Stores 8 f32 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn store(a: &mut [f32; 8], v: __m256) {
+    // SAFETY: `a` is 8 writable f32 values; `storeu` has no alignment requirement.
+    unsafe { _mm256_storeu_ps(a.as_mut_ptr(), v) }
+}
+
+/// 8 f32 lanes from 32 little-endian bytes (x86 is little-endian: the bytes are the lanes).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_le(a: &[u8; 32]) -> __m256 {
+    // SAFETY: `a` is 32 readable bytes, 8 f32 lanes; `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_ps(a.as_ptr().cast()) }
+}
+
+/// The `t = s.len() / 4 < 8` little-endian f32 values of `s` in lanes `0..t`, the other
+/// lanes 0; `mask` enables lanes `0..t`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_tail(s: &[u8], mask: __m256i) -> __m256 {
+    if s.len() < 4 {
+        return _mm256_setzero_ps();
+    }
+    // SAFETY: `mask` enables exactly lanes `0..s.len() / 4` (built by `tail_mask`), all inside
+    // `s`; masked-off lanes are neither read nor faulted on (VMASKMOVPS), and the pointer
+    // needs no alignment.
+    unsafe { _mm256_maskload_ps(s.as_ptr().cast(), mask) }
+}
+
+/// Mask enabling lanes `0..t` (`t ≤ 8`) for [`load_tail`].
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn tail_mask(t: usize) -> __m256i {
+    let t = t.min(8) as i32;
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    // maskload reads lane i when its sign bit is set: i − t < 0 ⇔ i < t.
+    _mm256_sub_epi32(lanes, _mm256_set1_epi32(t))
+}
+
+/// Sum of the 8 lanes: `(lo + hi)` halves, then pairs.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsum(v: __m256) -> f32 {
+    let s: __m128 = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    _mm_cvtss_f32(_mm_add_ss(s, _mm_shuffle_ps::<0b01>(s, s)))
+}
+
+/// The lane sums of 8 vectors as one vector: lane `i` = sum of the lanes of `a[i]`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsum8(a: &[__m256; 8]) -> __m256 {
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = *a;
+    let s0123 = _mm256_hadd_ps(_mm256_hadd_ps(a0, a1), _mm256_hadd_ps(a2, a3));
+    let s4567 = _mm256_hadd_ps(_mm256_hadd_ps(a4, a5), _mm256_hadd_ps(a6, a7));
+    // s0123 = [Σlo a0..a3 | Σhi a0..a3]; add the halves across the two vectors.
+    _mm256_add_ps(
+        _mm256_permute2f128_ps::<0x20>(s0123, s4567),
+        _mm256_permute2f128_ps::<0x31>(s0123, s4567),
+    )
+}
+
+/// One row of `w` (little-endian bytes, `4·x.len()`) dotted with `x`, unreduced: FMA over
+/// the whole chunks, the ragged tail masked (`xt` is `x`'s tail with zeros in the masked-off
+/// lanes).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn row_dot(row: &[u8], xq: &[[f32; 8]], xt: __m256, mask: __m256i) -> __m256 {
+    let (wq, wt) = row.as_chunks::<32>();
+    let mut a = _mm256_setzero_ps();
+    for (w, x) in wq.iter().zip(xq) {
+        a = _mm256_fmadd_ps(load_le(w), load(x), a);
+    }
+    if wt.is_empty() {
+        a
+    } else {
+        _mm256_fmadd_ps(load_tail(wt, mask), xt, a)
+    }
+}
+
+/// [`row_dot`] for `K8` whole chunks, `x` held in registers.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn row_dot_fixed<const K8: usize>(row: &[[u8; 32]; K8], x: &[__m256; K8]) -> __m256 {
+    let mut a = _mm256_setzero_ps();
+    for (w, x) in row.iter().zip(x) {
+        a = _mm256_fmadd_ps(load_le(w), *x, a);
+    }
+    a
+}
+
+/// Bias value `o` of little-endian bytes (0 past the end; never on a validated model).
+#[inline]
+fn bias_at(bias: &[u8], o: usize) -> f32 {
+    let (b, _) = bias.as_chunks::<4>();
+    b.get(o).map_or(0.0, |b| f32::from_le_bytes(*b))
+}
+
+/// [`linear_avx2`] for `x.len() = 8·K8`: groups of 8 rows, each row one FMA chain over `x` in
+/// registers (the out-of-order core overlaps the 8 chains), one transposing reduction.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn linear_fixed<const K8: usize>(
+    x: &[[f32; 8]; K8],
+    w: &[[[u8; 32]; K8]],
+    bias: &[u8],
+    out: &mut [f32],
+) {
+    let mut xv = [_mm256_setzero_ps(); K8];
+    for (v, c) in xv.iter_mut().zip(x) {
+        *v = load(c);
+    }
+    let (wg, wrest) = w.as_chunks::<8>();
+    let (og, orest) = out.as_chunks_mut::<8>();
+    let (bg, _) = bias.as_chunks::<32>();
+    for ((g, o), b) in wg.iter().zip(og.iter_mut()).zip(bg) {
+        let [r0, r1, r2, r3, r4, r5, r6, r7] = g;
+        let acc = [
+            row_dot_fixed(r0, &xv),
+            row_dot_fixed(r1, &xv),
+            row_dot_fixed(r2, &xv),
+            row_dot_fixed(r3, &xv),
+            row_dot_fixed(r4, &xv),
+            row_dot_fixed(r5, &xv),
+            row_dot_fixed(r6, &xv),
+            row_dot_fixed(r7, &xv),
+        ];
+        store(o, _mm256_add_ps(load_le(b), hsum8(&acc)));
+    }
+    let done = 8 * og.len();
+    for (i, (o, r)) in orest.iter_mut().zip(wrest).enumerate() {
+        *o = bias_at(bias, done + i) + hsum(row_dot_fixed(r, &xv));
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn linear_avx2(x: &[f32], w: &[u8], bias: &[u8], out: &mut [f32]) {
+    let k = x.len();
+    if k == 0 {
+        return;
+    }
+    let n = out.len().min(bias.len() / 4).min(w.len() / (4 * k));
+    let out = out.get_mut(..n).unwrap_or_default();
+    let w = w.get(..n * 4 * k).unwrap_or_default();
+    let (xq, xt) = x.as_chunks::<8>();
+    if xt.is_empty() {
+        let (wq, _) = w.as_chunks::<32>();
+        if let Some(x) = xq.first_chunk::<4>().filter(|_| xq.len() == 4) {
+            return linear_fixed::<4>(x, wq.as_chunks::<4>().0, bias, out);
+        }
+        if let Some(x) = xq.first_chunk::<8>().filter(|_| xq.len() == 8) {
+            return linear_fixed::<8>(x, wq.as_chunks::<8>().0, bias, out);
+        }
+    }
+    let mask = tail_mask(xt.len());
+    let xt = load_tail(bytemuck::cast_slice(xt), mask);
+    let mut rows = w.chunks_exact(4 * k);
+    let (og, orest) = out.as_chunks_mut::<8>();
+    let (bg, _) = bias.as_chunks::<32>();
+    for (o, b) in og.iter_mut().zip(bg) {
+        let mut acc = [_mm256_setzero_ps(); 8];
+        for (a, r) in acc.iter_mut().zip(&mut rows) {
+            *a = row_dot(r, xq, xt, mask);
+        }
+        store(o, _mm256_add_ps(load_le(b), hsum8(&acc)));
+    }
+    let done = 8 * og.len();
+    for (i, (o, r)) in orest.iter_mut().zip(rows).enumerate() {
+        *o = bias_at(bias, done + i) + hsum(row_dot(r, xq, xt, mask));
+    }
+}
+
+/// Sum of the values of `x`: 8-lane partial sums, then [`hsum`], then the tail.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn sum(x: &[f32], sub: f32, square: bool) -> f32 {
+    let (q, t) = x.as_chunks::<8>();
+    let m = _mm256_set1_ps(sub);
+    let mut acc = _mm256_setzero_ps();
+    for c in q {
+        let d = _mm256_sub_ps(load(c), m);
+        acc = if square {
+            _mm256_fmadd_ps(d, d, acc)
+        } else {
+            _mm256_add_ps(acc, d)
+        };
+    }
+    let mut s = hsum(acc);
+    for &v in t {
+        let d = v - sub;
+        s += if square { d * d } else { d };
+    }
+    s
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn layer_norm_avx2(x: &mut [f32], gain: &[u8], bias: &[u8], eps: f32) {
+    if x.is_empty() {
+        return;
+    }
+    let n = x.len() as f32;
+    let mean = sum(x, 0.0, false) / n;
+    let var = sum(x, mean, true) / n;
+    // `sqrtss` in its VEX form (IEEE square root, the value `libm::sqrtf` returns): the
+    // legacy-SSE encoding libm's inlined call would emit stalls on dirty upper AVX state.
+    let inv = 1.0 / _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(var + eps)));
+    let (mv, iv) = (_mm256_set1_ps(mean), _mm256_set1_ps(inv));
+    let len = x.len().min(gain.len() / 4).min(bias.len() / 4);
+    let x = x.get_mut(..len).unwrap_or_default();
+    let (xq, xt) = x.as_chunks_mut::<8>();
+    let (gq, _) = gain.as_chunks::<32>();
+    let (bq, _) = bias.as_chunks::<32>();
+    for ((xc, g), b) in xq.iter_mut().zip(gq).zip(bq) {
+        // (v - mean) · inv · g + b, each step rounded as in the portable kernel (no FMA).
+        let v = _mm256_mul_ps(_mm256_mul_ps(_mm256_sub_ps(load(xc), mv), iv), load_le(g));
+        store(xc, _mm256_add_ps(v, load_le(b)));
+    }
+    let done = 8 * xq.len();
+    for (i, v) in xt.iter_mut().enumerate() {
+        let (g, b) = (bias_at(gain, done + i), bias_at(bias, done + i));
+        *v = (*v - mean) * inv * g + b;
+    }
+}
+
+/// `exp(x)` of 8 lanes: `x = n·ln 2 + r` (`n` nearest, `ln 2` in two parts, Cody–Waite),
+/// `exp(r)` by Cephes' degree-6 `expf` polynomial, `2ⁿ` through the exponent bits. Lanes
+/// below `-87` give exactly 0 (`exp(-87) < 1.7·10⁻³⁸`), lanes above `88` are clamped to
+/// `exp(88)`; within 2 ulp of `libm::expf` in between (tested).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp8(x: __m256) -> __m256 {
+    let lo = _mm256_set1_ps(-87.0);
+    let small = _mm256_cmp_ps::<_CMP_LT_OQ>(x, lo);
+    let x = _mm256_max_ps(x, lo);
+    let x = _mm256_min_ps(x, _mm256_set1_ps(88.0));
+    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
+        x,
+        _mm256_set1_ps(core::f32::consts::LOG2_E),
+    ));
+    let r = _mm256_fmadd_ps(n, _mm256_set1_ps(-0.693_359_4), x);
+    let r = _mm256_fmadd_ps(n, _mm256_set1_ps(2.121_944_4e-4), r);
+    let mut p = _mm256_set1_ps(1.987_569_1e-4);
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5e-1,
+    ] {
+        p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+    }
+    let y = _mm256_fmadd_ps(
+        _mm256_mul_ps(p, r),
+        r,
+        _mm256_add_ps(r, _mm256_set1_ps(1.0)),
+    );
+    let e = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvtps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
+    _mm256_andnot_ps(small, _mm256_mul_ps(y, _mm256_castsi256_ps(e)))
+}
+
+#[cfg(test)]
+#[target_feature(enable = "avx2,fma")]
+fn exp8_array(x: [f32; 8]) -> [f32; 8] {
+    let mut out = [0.0f32; 8];
+    store(&mut out, exp8(load(&x)));
+    out
+}
+
+/// The all-ones lanes `i` of a block of 8 keys starting at `base` whose allow bit is set.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn allow_lanes(allow: u64, base: usize) -> __m256 {
+    let bits = (allow >> base.min(63)) as i32 & 0xff;
+    let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let set = _mm256_and_si256(_mm256_set1_epi32(bits), lane_bits);
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits))
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn softmax8_avx2(
+    q: &[f32; 8],
+    keys: &[[f32; 8]],
+    stride8: usize,
+    offset8: usize,
+    allow: u64,
+    scale: f32,
+    weights: &mut [f32],
+) -> bool {
+    const ZERO: [f32; 8] = [0.0; 8];
+    let n = weights.len();
+    // Scores into blocks of 8 (at most 64 keys): -inf where blocked.
+    let mut blocks = [[0.0f32; 8]; 8];
+    let qv = load(q);
+    let (sv, ninf) = (_mm256_set1_ps(scale), _mm256_set1_ps(f32::NEG_INFINITY));
+    let mut maxv = ninf;
+    let mut key = offset8;
+    for (b, block) in blocks.iter_mut().enumerate().take(n.div_ceil(8)) {
+        let mut prods = [_mm256_setzero_ps(); 8];
+        for (i, p) in prods.iter_mut().enumerate() {
+            if 8 * b + i < n {
+                *p = _mm256_mul_ps(qv, load(keys.get(key).unwrap_or(&ZERO)));
+            }
+            key += stride8;
+        }
+        let mut lanes = allow_lanes(allow, 8 * b);
+        if n < 8 * b + 8 {
+            // Keys past `n` are not scored.
+            let valid = (1u64 << (n - 8 * b)) - 1;
+            lanes = _mm256_and_ps(lanes, allow_lanes(valid << (8 * b), 8 * b));
+        }
+        let s = _mm256_blendv_ps(ninf, _mm256_mul_ps(sv, hsum8(&prods)), lanes);
+        maxv = _mm256_max_ps(maxv, s);
+        store(block, s);
+    }
+    // The max over the lanes.
+    let m = _mm_max_ps(
+        _mm256_castps256_ps128(maxv),
+        _mm256_extractf128_ps::<1>(maxv),
+    );
+    let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+    let max = _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps::<0b01>(m, m)));
+    if max == f32::NEG_INFINITY {
+        weights.fill(0.0);
+        return false;
+    }
+    // exp(s - max) (exp(-inf) = 0 for blocked keys), the sum, then the normalisation.
+    let mv = _mm256_set1_ps(max);
+    let mut sumv = _mm256_setzero_ps();
+    for block in blocks.iter_mut().take(n.div_ceil(8)) {
+        let e = exp8(_mm256_sub_ps(load(block), mv));
+        sumv = _mm256_add_ps(sumv, e);
+        store(block, e);
+    }
+    let inv = _mm256_set1_ps(1.0 / hsum(sumv));
+    let (wq, wt) = weights.as_chunks_mut::<8>();
+    for (w, b) in wq.iter_mut().zip(blocks.iter()) {
+        store(w, _mm256_mul_ps(load(b), inv));
+    }
+    if let Some(b) = blocks.get(wq.len()) {
+        let mut last = [0.0f32; 8];
+        store(&mut last, _mm256_mul_ps(load(b), inv));
+        for (w, e) in wt.iter_mut().zip(last) {
+            *w = e;
+        }
+    }
+    true
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn weighted_sum_avx2(
+    weights: &[f32],
+    values: &[f32],
+    stride: usize,
+    offset: usize,
+    out: &mut [f32],
+) {
+    let width = out.len();
+    let (oq, ot) = out.as_chunks_mut::<8>();
+    let mut acc = [_mm256_setzero_ps(); 8];
+    let mut tail = [0.0f32; 8];
+    for (k, &w) in weights.iter().enumerate() {
+        if w == 0.0 {
+            continue;
+        }
+        let v = crate::kernels::row_window(values, stride, k, offset, width);
+        let (vq, vt) = v.as_chunks::<8>();
+        let wv = _mm256_set1_ps(w);
+        for (a, c) in acc.iter_mut().zip(vq) {
+            *a = _mm256_fmadd_ps(wv, load(c), *a);
+        }
+        for (t, x) in tail.iter_mut().zip(vt) {
+            *t += w * x;
+        }
+    }
+    for (o, a) in oq.iter_mut().zip(acc) {
+        store(o, a);
+    }
+    for (o, t) in ot.iter_mut().zip(tail) {
+        *o = t;
+    }
+}
+
+/// 16 int16 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_i16(a: &[i16; 16]) -> __m256i {
+    // SAFETY: `a` is 16 readable i16 (32 bytes); `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_si256(a.as_ptr().cast()) }
+}
+
+/// 16 int8 lanes sign-extended to int16.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_i8_as_i16(a: &[u8; 16]) -> __m256i {
+    // SAFETY: `a` is 16 readable bytes; `loadu` has no alignment requirement.
+    _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(a.as_ptr().cast()) })
+}
+
+/// Stores 8 int32 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn store_i32(a: &mut [i32; 8], v: __m256i) {
+    // SAFETY: `a` is 8 writable i32 (32 bytes); `storeu` has no alignment requirement.
+    unsafe { _mm256_storeu_si256(a.as_mut_ptr().cast(), v) }
+}
+
+/// The lane sums of 8 int32 vectors as one vector (as [`hsum8`]).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsum8_i32(a: &[__m256i; 8]) -> __m256i {
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = *a;
+    let s0123 = _mm256_hadd_epi32(_mm256_hadd_epi32(a0, a1), _mm256_hadd_epi32(a2, a3));
+    let s4567 = _mm256_hadd_epi32(_mm256_hadd_epi32(a4, a5), _mm256_hadd_epi32(a6, a7));
+    _mm256_add_epi32(
+        _mm256_permute2x128_si256::<0x20>(s0123, s4567),
+        _mm256_permute2x128_si256::<0x31>(s0123, s4567),
+    )
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn accumulate_i16_avx2(x: &[[i16; 16]], k16: usize, w: &[[u8; 16]], bias: &[i32], acc: &mut [i32]) {
+    if k16 == 0 {
+        return;
+    }
+    let n = bias.len().min(w.len() / k16);
+    let rows = x.len() / k16;
+    let mut c0 = 0;
+    while c0 < n {
+        // 4 channels × 2 rows per tile: each widened weight vector serves two rows.
+        let nc = (n - c0).min(4);
+        let wr: [&[[u8; 16]]; 4] = core::array::from_fn(|j| {
+            if j < nc {
+                w.get((c0 + j) * k16..(c0 + j + 1) * k16).unwrap_or(&[])
+            } else {
+                &[]
+            }
+        });
+        let mut r = 0;
+        while r < rows {
+            let nr = (rows - r).min(2);
+            let xr: [&[[i16; 16]]; 2] = core::array::from_fn(|i| {
+                if i < nr {
+                    x.get((r + i) * k16..(r + i + 1) * k16).unwrap_or(&[])
+                } else {
+                    &[]
+                }
+            });
+            let mut a = [_mm256_setzero_si256(); 8];
+            for c in 0..k16 {
+                let xv = xr.map(|row| row.get(c).map(|v| load_i16(v)));
+                for (j, wrow) in wr.iter().enumerate() {
+                    if let Some(wc) = wrow.get(c) {
+                        let wv = load_i8_as_i16(wc);
+                        for (i, xv) in xv.iter().enumerate() {
+                            if let (Some(xv), Some(slot)) = (xv, a.get_mut(4 * i + j)) {
+                                *slot = _mm256_add_epi32(*slot, _mm256_madd_epi16(*xv, wv));
+                            }
+                        }
+                    }
+                }
+            }
+            let mut s = [0i32; 8];
+            store_i32(&mut s, hsum8_i32(&a));
+            for i in 0..nr {
+                for j in 0..nc {
+                    let (c, row) = (c0 + j, r + i);
+                    if let (Some(slot), Some(&v), Some(&b)) =
+                        (acc.get_mut(row * n + c), s.get(4 * i + j), bias.get(c))
+                    {
+                        *slot = b.wrapping_add(v);
+                    }
+                }
+            }
+            r += nr;
+        }
+        c0 += nc;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Every kernel against the portable one (the oracle) on random shapes with ragged tails.
+    extern crate std;
+    use std::vec::Vec;
+
+    use proptest::prelude::*;
+
+    use super::Avx2Fma;
+    use crate::format::LeF32;
+    use crate::kernels;
+
+    /// `γ_k = k·ε / (1 − k·ε)`, `ε = 2⁻²⁴`: the worst-case relative error of a `k`-term sum.
+    fn gamma(k: usize) -> f64 {
+        let u = f64::from(f32::EPSILON) / 2.0;
+        k as f64 * u / (1.0 - k as f64 * u)
+    }
+
+    fn bytes(v: &[f32]) -> Vec<u8> {
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    }
+
+    /// `v` as LeF32 at byte offset `shift` of a fresh buffer (misaligned when `shift % 4 != 0`).
+    fn le(buf: &mut Vec<u8>, v: &[f32], shift: usize) -> LeF32<'static> {
+        buf.clear();
+        buf.resize(shift, 0);
+        buf.extend(bytes(v));
+        let leaked: &'static [u8] = std::boxed::Box::leak(buf.clone().into_boxed_slice());
+        LeF32::new(&leaked[shift..]).unwrap()
+    }
+
+    fn isa() -> Avx2Fma {
+        Avx2Fma::detect().expect("these tests need an AVX2 + FMA CPU")
+    }
+
+    fn vals(n: usize) -> impl Strategy<Value = Vec<f32>> {
+        proptest::collection::vec(-2.0f32..2.0, n)
+    }
+
+    fn ulps(a: f32, b: f32) -> u32 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 256 }))]
+
+        /// `linear`: within `2·γ_(k+1)·(|b| + Σ|w·x|)` of the portable kernel (both
+        /// algorithms' worst cases), for any `k` (tails of 1..7) and any output count; the
+        /// same bits from aligned and misaligned weight bytes.
+        #[test]
+        fn linear_matches_portable(
+            (k, n) in (1usize..80, 1usize..40),
+            seed in vals(80 * 40 + 40 + 80),
+            shift in 0usize..4,
+        ) {
+            let (x, rest) = seed.split_at(k);
+            let (w, rest) = rest.split_at(n * k);
+            let b = &rest[..n];
+            let mut buf = Vec::new();
+            let (wl, bl) = (le(&mut buf, w, 0), le(&mut buf, b, 0));
+            let mut portable = std::vec![0.0f32; n];
+            kernels::linear_portable(x, wl, bl, &mut portable);
+            let mut simd = std::vec![0.0f32; n];
+            isa().linear(x, wl.as_bytes(), bl.as_bytes(), &mut simd);
+            for o in 0..n {
+                let mag: f64 = b[o].abs() as f64
+                    + (0..k).map(|i| (w[o * k + i] * x[i]).abs() as f64).sum::<f64>();
+                let tol = 2.0 * gamma(k + 1) * mag;
+                let d = (simd[o] as f64 - portable[o] as f64).abs();
+                prop_assert!(d <= tol, "o={o} simd={} portable={} tol={tol}", simd[o], portable[o]);
+            }
+            let (wm, bm) = (le(&mut buf, w, shift), le(&mut buf, b, shift));
+            let mut misaligned = std::vec![0.0f32; n];
+            isa().linear(x, wm.as_bytes(), bm.as_bytes(), &mut misaligned);
+            prop_assert_eq!(simd, misaligned);
+        }
+
+        /// `layer_norm`: the mean and variance sums differ in order only, so each output is
+        /// within `1e-5 · (|g|·√n + |b|)` of the portable kernel's.
+        #[test]
+        fn layer_norm_matches_portable(n in 1usize..70, seed in vals(3 * 70)) {
+            let (x, rest) = seed.split_at(n);
+            let (g, rest) = rest.split_at(n);
+            let b = &rest[..n];
+            let mut buf = Vec::new();
+            let (gl, bl) = (le(&mut buf, g, 1), le(&mut buf, b, 0));
+            let mut portable = x.to_vec();
+            kernels::layer_norm_portable(&mut portable, gl, bl, kernels::LAYER_NORM_EPS);
+            let mut simd = x.to_vec();
+            isa().layer_norm(&mut simd, gl.as_bytes(), bl.as_bytes(), kernels::LAYER_NORM_EPS);
+            for i in 0..n {
+                let tol = 1e-5 * (g[i].abs() * (n as f32).sqrt() + b[i].abs());
+                prop_assert!((simd[i] - portable[i]).abs() <= tol, "i={i} {} {}", simd[i], portable[i]);
+            }
+        }
+
+        /// Attention weights of an 8-wide head over up to 64 keys (any mask, ragged key
+        /// counts): blocked keys exactly 0, the same "any allowed" answer, each weight within
+        /// `1e-5` of the portable kernel's (weights are in [0, 1]).
+        #[test]
+        fn softmax_weights_match_portable(
+            n in 1usize..=64,
+            allow in any::<u64>(),
+            heads in 1usize..5,
+            seed in vals(8 + 64 * 32),
+            scale in 0.1f32..1.0,
+        ) {
+            let stride = 8 * heads;
+            let (q, keys) = seed.split_at(8);
+            let keys = &keys[..n * stride];
+            for offset in (0..stride).step_by(8) {
+                let mut portable = std::vec![0.5f32; n];
+                let a = kernels::softmax_weights_portable(q, keys, stride, offset, allow, scale, &mut portable);
+                let mut simd = std::vec![0.5f32; n];
+                let b = isa().softmax_weights(q, keys, stride, offset, allow, scale, &mut simd);
+                prop_assert_eq!(Some(a), b);
+                for k in 0..n {
+                    if portable[k] == 0.0 && !kernels::allows(allow, k) {
+                        prop_assert_eq!(simd[k], 0.0);
+                    }
+                    prop_assert!((simd[k] - portable[k]).abs() <= 1e-5, "k={k} {} {}", simd[k], portable[k]);
+                }
+            }
+        }
+
+        /// The weighted sum of value rows: within `2·γ_n·Σ|w·v|` per output.
+        #[test]
+        fn weighted_sum_matches_portable(
+            (n, width) in (1usize..40, 1usize..=64),
+            seed in vals(40 + 40 * 64),
+        ) {
+            let (w, values) = seed.split_at(n);
+            let w: Vec<f32> = w.iter().map(|v| if *v < -1.5 { 0.0 } else { v.abs() }).collect();
+            let values = &values[..n * width];
+            let mut portable = std::vec![0.0f32; width];
+            kernels::weighted_sum_portable(&w, values, width, 0, &mut portable);
+            let mut simd = std::vec![0.0f32; width];
+            prop_assert!(isa().weighted_sum(&w, values, width, 0, &mut simd).is_some());
+            for c in 0..width {
+                let mag: f64 = (0..n).map(|k| (w[k] * values[k * width + c]).abs() as f64).sum();
+                let tol = 2.0 * gamma(n) * mag;
+                prop_assert!(((simd[c] - portable[c]).abs() as f64) <= tol);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 128 }))]
+
+        /// The int8 path's matrix kernel, end to end through `LinearQ::requant_i16` (AVX2
+        /// `madd` accumulators here) against the portable tile walk + `rescale` + clamp: the
+        /// same codes, bit for bit, for any row count (ragged 2-row tiles), any channel range
+        /// (ragged 4-channel tiles) and `in_features` 16, 32, 48 or 64.
+        #[test]
+        fn int8_requant_is_bit_exact(
+            (k16, n, rows) in (1usize..=4, 1usize..40, 1usize..20),
+            x in proptest::collection::vec(any::<i16>(), 64 * 20),
+            w in proptest::collection::vec(any::<i8>(), 64 * 40),
+            bias in proptest::collection::vec(-1_000_000i32..1_000_000, 40),
+            mult in proptest::collection::vec(1i32 << 30..i32::MAX, 40),
+            shift in proptest::collection::vec(-20i32..2, 40),
+            relu in any::<bool>(),
+            c0 in 0usize..8,
+        ) {
+            use crate::quant::{I8s, LeI32s, LinearQ, OutCodes};
+            let k = 16 * k16;
+            let wb: Vec<u8> = w[..n * k].iter().map(|v| *v as u8).collect();
+            let bb: Vec<u8> = bias[..n].iter().flat_map(|v| v.to_le_bytes()).collect();
+            let rb: Vec<u8> = (0..n)
+                .flat_map(|c| [mult[c], shift[c]])
+                .flat_map(|v: i32| v.to_le_bytes())
+                .collect();
+            // 4-byte aligned i32 tensors, as in a validated model.
+            let bw: Vec<u32> = bb.chunks(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect();
+            let lin = LinearQ {
+                in_features: k,
+                out_features: n,
+                weights: I8s(&wb),
+                bias: LeI32s(bytemuck::cast_slice(&bw)),
+                requant: LeI32s(&rb),
+            };
+            let input = &x[..rows * k];
+            let c0 = c0.min(n - 1);
+            let width = n - c0;
+            let (zp, lo, hi) = if relu { (0, 0, 32767) } else { (3, -32768, 32767) };
+            let mut simd = std::vec![0i16; rows * width];
+            let mut out = OutCodes { buf: &mut simd, stride: width, zero_point: zp, lo, hi };
+            lin.requant_i16(input, rows, c0..n, &mut out);
+            let mut portable = std::vec![0i16; rows * width];
+            lin.for_each_acc_i16(input, rows, c0..n, |r, c, acc| {
+                let y = lin.rescale(acc, c).saturating_add(zp).max(lo).min(hi);
+                portable[r * width + c - c0] = y as i16;
+            });
+            prop_assert_eq!(simd, portable);
+        }
+    }
+
+    /// The polynomial `exp` against `libm::expf`: at most 2 ulp apart on `[-87, 88]` (a
+    /// sweep of 10⁶ points), exactly 0 below `-87`.
+    #[test]
+    fn exp8_within_two_ulp_of_libm() {
+        let isa = isa();
+        let steps = if cfg!(miri) { 1_000 } else { 1_000_000 };
+        let mut worst = 0;
+        for i in (0..steps).step_by(8) {
+            let x: [f32; 8] =
+                core::array::from_fn(|j| -87.0 + 175.0 * (i + j) as f32 / steps as f32);
+            for (e, x) in isa.exp8(x).iter().zip(x) {
+                worst = worst.max(ulps(*e, libm::expf(x)));
+            }
+        }
+        assert!(worst <= 2, "worst {worst} ulp");
+        assert_eq!(
+            isa.exp8([
+                -87.5,
+                -100.0,
+                -1e30,
+                f32::NEG_INFINITY,
+                -88.0,
+                -87.01,
+                -90.0,
+                -200.0
+            ]),
+            [0.0; 8]
+        );
+    }
+}
