@@ -64,6 +64,10 @@ fn main() {
             ghz * fpc
         );
     }
+    println!(
+        "agtrl-core kernels: {} (AVX2 + FMA when the CPU has them: agtrl-core's `std` feature)",
+        agtrl_core::simd::active()
+    );
     println!();
     println!(
         "| decision | rows R | time/step | vs 10 ms budget | MACs/step dense | MACs computed | \
@@ -164,6 +168,17 @@ fn main() {
             tn.as_secs_f64(),
             team_macs,
         );
+        if n == 27 {
+            let t8 = median_time(20, 500, || {
+                one.install(|| team_step_seq(&int8_model, &scene, &mut graphs, &mut actions))
+            });
+            row(
+                &format!("team of {n}, int8, 1 thread"),
+                TEAM_ROWS,
+                t8.as_secs_f64(),
+                team_macs,
+            );
+        }
     }
     println!();
     println!(

@@ -10,90 +10,27 @@
 //! ```
 
 mod common;
+#[path = "common/burn_side.rs"]
+mod burn_side;
 
 use std::time::Duration;
 
 use agtrl_core::model::Model;
-use agtrl_core::obs::Observation;
-use agtrl_core::policy::step;
 use agtrl_core::scratch::Scratch;
 use agtrl_export::{Format, export};
-use agtrl_train::model::{NamedTensor, Policy, PolicyConfig};
-use burn::tensor::{Bool, Tensor, TensorData};
-use common::{A, F, FFN, Graphs, H, N_ACTIONS, Scene, median_time};
+use burn_side::{Inputs, R, burn_batch, burn_policy, core_batch, inputs};
+use common::{A, FFN, H, N_ACTIONS, median_time};
 use criterion::{BenchmarkId, Criterion, Throughput};
 
-const R: usize = 16;
 const BATCHES: [usize; 3] = [1, 64, 1024];
-
-/// `b` recorded-style inputs: rows `[b, R, F]` and allow masks (bits and booleans).
-struct Inputs {
-    rows: Vec<f32>,
-    masks: Vec<u64>,
-    allow: Vec<bool>,
-}
-
-fn inputs(model: &Model<'_>, b: usize) -> Inputs {
-    let scene = Scene::new(b.max(5), 11);
-    let mut graphs = Graphs::new();
-    graphs.build(&scene);
-    let mut obs: Box<Observation<R, F>> = Box::default();
-    let mut scratch: Box<Scratch<R, H, FFN, A>> = Box::default();
-    let (mut rows, mut masks, mut allow) = (Vec::new(), Vec::new(), Vec::new());
-    for me in 0..b {
-        common::agent_step(model, &scene, &graphs, me, &mut obs, &mut scratch);
-        rows.extend_from_slice(obs.rows());
-        for &m in obs.allow() {
-            masks.push(m);
-            allow.extend((0..R).map(|k| m >> k & 1 == 1));
-        }
-    }
-    Inputs { rows, masks, allow }
-}
-
-fn core_batch(
-    model: &Model<'_>,
-    x: &Inputs,
-    b: usize,
-    s: &mut Scratch<R, H, FFN, A>,
-    q: &mut [f32],
-) {
-    for i in 0..b {
-        let out = step(
-            model,
-            &x.rows[i * R * F..(i + 1) * R * F],
-            &x.masks[i * R..(i + 1) * R],
-            None,
-            s,
-        )
-        .expect("core step");
-        q[i * N_ACTIONS..(i + 1) * N_ACTIONS].copy_from_slice(out.q);
-    }
-}
-
-fn burn_batch(policy: &Policy, x: &Inputs, b: usize, device: &burn::tensor::Device) -> Vec<f32> {
-    let obs = Tensor::<3>::from_data(TensorData::new(x.rows.clone(), [b, R, F]), device);
-    let allow = Tensor::<3, Bool>::from_data(TensorData::new(x.allow.clone(), [b, R, R]), device);
-    agtrl_train::data::to_vec(policy.forward(obs, allow))
-}
 
 fn main() {
     let cfg = common::config(R);
     let sd = common::seeded_state_dict(&cfg, 42);
     let file = export(&sd, Format::F32, &[]).expect("f32 export").bytes;
     let model = Model::from_bytes(&file).expect("model");
-    let named: Vec<NamedTensor> = sd
-        .tensors
-        .iter()
-        .map(|(name, t)| NamedTensor {
-            name: name.clone(),
-            shape: t.shape.clone(),
-            data: t.data.clone(),
-        })
-        .collect();
     let device = agtrl_train::backend::device();
-    let policy = Policy::from_tensors(&PolicyConfig::paper(F, R, N_ACTIONS), &named, &device)
-        .expect("burn policy from the same tensors");
+    let policy = burn_policy(&sd, &device);
     println!("burn backend: {}", agtrl_train::backend::selected());
 
     let mut scratch: Box<Scratch<R, H, FFN, A>> = Box::default();
