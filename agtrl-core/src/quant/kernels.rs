@@ -646,18 +646,40 @@ impl LinearQ<'_> {
             let (Some(w), Some(b)) = (ws.get(g * k16..ge * k16), bias.get(g..ge)) else {
                 return false;
             };
-            let q: [Requant; GROUP] = core::array::from_fn(|j| {
-                let c = g + j;
-                Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1))
-            });
             let nc = ge - g;
+            // Each channel's requantization, and its lanes for the vector form (used when
+            // every channel of the group is a plain right shift).
+            let mut q = [Requant::new(0, 0); GROUP];
+            let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
+            let mut lanes = true;
+            for (j, qj) in q.iter_mut().enumerate().take(nc) {
+                let c = g + j;
+                *qj = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+                lanes &= qj.multiplier != i32::MIN && qj.right > 0;
+                if let (Some(m), Some(h), Some(s)) = (m.get_mut(j), half.get_mut(j), sh.get_mut(j))
+                {
+                    (*m, *h, *s) = (qj.multiplier, qj.half, qj.right as i32 - 1);
+                }
+            }
             for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
                 let nr = xb.len() / k16;
                 let a = acc.get_mut(..nr * nc).unwrap_or_default();
                 isa.accumulate_i16(xb, k16, w, b, a);
                 for (i, row) in a.chunks_exact(nc).enumerate() {
-                    for ((j, &v), q) in row.iter().enumerate().zip(&q) {
-                        out.put(blk * ROWS + i, g + j - c0, q.apply(v));
+                    let r = blk * ROWS + i;
+                    if lanes {
+                        let mut v = [0i32; GROUP];
+                        for (d, s) in v.iter_mut().zip(row) {
+                            *d = *s;
+                        }
+                        let y = isa.requant_right8(&v, &m, &half, &sh);
+                        for (j, y) in y.iter().enumerate().take(nc) {
+                            out.put(r, g + j - c0, *y);
+                        }
+                    } else {
+                        for ((j, &v), q) in row.iter().enumerate().zip(&q) {
+                            out.put(r, g + j - c0, q.apply(v));
+                        }
                     }
                 }
             }

@@ -124,6 +124,20 @@ impl Avx2Fma {
         Some(())
     }
 
+    /// The int8 requantization of 8 accumulators whose channels are all plain right shifts
+    /// (`multiplier ≠ i32::MIN`, `shift < 0`): `m` the multipliers, `half = 2^(right−1)`,
+    /// `sh = right − 1`. Bit for bit the scalar `Requant::apply`.
+    pub(crate) fn requant_right8(
+        self,
+        acc: &[i32; 8],
+        m: &[i32; 8],
+        half: &[i32; 8],
+        sh: &[i32; 8],
+    ) -> [i32; 8] {
+        // SAFETY: as in `linear`.
+        unsafe { requant_right8_avx2(acc, m, half, sh) }
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -132,9 +146,10 @@ impl Avx2Fma {
     }
 
     /// The int8 path's matrix kernel: for every row `r < rows` of `x` (`rows × k` int16,
-    /// row-major) and channel `c < n`, `acc[r·n + c] = bias[c] + Σ_i x[r, i]·w[c, i]` with
-    /// `w` int8 `[n, k]` row-major, `k` a multiple of 16. Integer sums: bit for bit the
-    /// portable kernel's (no overflow on a validated model, see [`crate::quant`]).
+    /// row-major) and channel `c < n` (`n = min(bias.len(), 8)`), `acc[r·n + c] = bias[c] +
+    /// Σ_i x[r, i]·w[c, i]` with `w` int8 `[n, k]` row-major, `k = 16·k16`. Integer sums:
+    /// bit for bit the portable kernel's (no overflow on a validated model, see
+    /// [`crate::quant`]).
     pub(crate) fn accumulate_i16(
         self,
         x: &[[i16; 16]],
@@ -584,59 +599,68 @@ fn accumulate_i16_avx2(x: &[[i16; 16]], k16: usize, w: &[[u8; 16]], bias: &[i32]
     if k16 == 0 {
         return;
     }
-    let n = bias.len().min(w.len() / k16);
-    let rows = x.len() / k16;
-    let mut c0 = 0;
-    while c0 < n {
-        // 4 channels × 2 rows per tile: each widened weight vector serves two rows.
-        let nc = (n - c0).min(4);
-        let wr: [&[[u8; 16]]; 4] = core::array::from_fn(|j| {
-            if j < nc {
-                w.get((c0 + j) * k16..(c0 + j + 1) * k16).unwrap_or(&[])
-            } else {
-                &[]
-            }
-        });
-        let mut r = 0;
-        while r < rows {
-            let nr = (rows - r).min(2);
-            let xr: [&[[i16; 16]]; 2] = core::array::from_fn(|i| {
-                if i < nr {
-                    x.get((r + i) * k16..(r + i + 1) * k16).unwrap_or(&[])
-                } else {
-                    &[]
-                }
-            });
-            let mut a = [_mm256_setzero_si256(); 8];
-            for c in 0..k16 {
-                let xv = xr.map(|row| row.get(c).map(|v| load_i16(v)));
-                for (j, wrow) in wr.iter().enumerate() {
-                    if let Some(wc) = wrow.get(c) {
-                        let wv = load_i8_as_i16(wc);
-                        for (i, xv) in xv.iter().enumerate() {
-                            if let (Some(xv), Some(slot)) = (xv, a.get_mut(4 * i + j)) {
-                                *slot = _mm256_add_epi32(*slot, _mm256_madd_epi16(*xv, wv));
-                            }
-                        }
-                    }
-                }
-            }
-            let mut s = [0i32; 8];
-            store_i32(&mut s, hsum8_i32(&a));
-            for i in 0..nr {
-                for j in 0..nc {
-                    let (c, row) = (c0 + j, r + i);
-                    if let (Some(slot), Some(&v), Some(&b)) =
-                        (acc.get_mut(row * n + c), s.get(4 * i + j), bias.get(c))
-                    {
-                        *slot = b.wrapping_add(v);
-                    }
-                }
-            }
-            r += nr;
-        }
-        c0 += nc;
+    let nc = bias.len().min(w.len() / k16).min(8);
+    if nc == 0 {
+        return;
     }
+    let mut b = [0i32; 8];
+    for (d, s) in b.iter_mut().zip(bias) {
+        *d = *s;
+    }
+    let bv = load_i32(&b);
+    for (xr, out) in x.chunks_exact(k16).zip(acc.chunks_exact_mut(nc)) {
+        // One row × up to 8 channels: one `madd` chain per channel, one transposing reduction.
+        let mut a = [_mm256_setzero_si256(); 8];
+        for (aj, wrow) in a.iter_mut().zip(w.chunks_exact(k16)).take(nc) {
+            for (xc, wc) in xr.iter().zip(wrow) {
+                *aj = _mm256_add_epi32(*aj, _mm256_madd_epi16(load_i16(xc), load_i8_as_i16(wc)));
+            }
+        }
+        let mut s = [0i32; 8];
+        store_i32(&mut s, _mm256_add_epi32(hsum8_i32(&a), bv));
+        for (o, v) in out.iter_mut().zip(s) {
+            *o = v;
+        }
+    }
+}
+
+/// Loads 8 int32 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_i32(a: &[i32; 8]) -> __m256i {
+    // SAFETY: `a` is 8 readable i32 (32 bytes); `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_si256(a.as_ptr().cast()) }
+}
+
+/// `p + 2³⁰ + (h − [p + 2³⁰ < 0])·2³¹` on 64-bit lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn round_step(p: __m256i, h: __m256i) -> __m256i {
+    let p = _mm256_add_epi64(p, _mm256_set1_epi64x(1 << 30));
+    let neg = _mm256_cmpgt_epi64(_mm256_setzero_si256(), p);
+    let c = _mm256_add_epi64(h, neg);
+    _mm256_add_epi64(p, _mm256_slli_epi64::<31>(c))
+}
+
+/// `Requant::apply_right` of 8 lanes (see `quant::kernels`): `p = acc·m + 2³⁰` in 64 bits,
+/// `p += (half − [p < 0])·2³¹`, then the high word shifted right by `sh` — the same integer
+/// operations, so the same bits.
+#[target_feature(enable = "avx2,fma")]
+fn requant_right8_avx2(acc: &[i32; 8], m: &[i32; 8], half: &[i32; 8], sh: &[i32; 8]) -> [i32; 8] {
+    let (a, mv, hv) = (load_i32(acc), load_i32(m), load_i32(half));
+    let low32 = _mm256_set1_epi64x(0xffff_ffff);
+    // Even lanes (0, 2, 4, 6) as i64, then odd lanes shifted down.
+    let pe = round_step(_mm256_mul_epi32(a, mv), _mm256_and_si256(hv, low32));
+    let po = round_step(
+        _mm256_mul_epi32(_mm256_srli_epi64::<32>(a), _mm256_srli_epi64::<32>(mv)),
+        _mm256_srli_epi64::<32>(hv),
+    );
+    // The high words: even lanes shifted down, odd lanes already in place.
+    let hi = _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<32>(pe), po);
+    let y = _mm256_srav_epi32(hi, load_i32(sh));
+    let mut out = [0i32; 8];
+    store_i32(&mut out, y);
+    out
 }
 
 #[cfg(test)]
