@@ -9,9 +9,9 @@
 //! cargo bench -p agtrl-suite --bench burn
 //! ```
 
-mod common;
 #[path = "common/burn_side.rs"]
 mod burn_side;
+mod common;
 
 use std::time::Duration;
 

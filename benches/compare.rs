@@ -15,9 +15,9 @@
 //! cargo bench -p agtrl-suite --bench compare
 //! ```
 
-mod common;
 #[path = "common/burn_side.rs"]
 mod burn_side;
+mod common;
 
 use std::io::Write;
 use std::process::{Command, Stdio};

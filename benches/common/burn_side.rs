@@ -79,7 +79,12 @@ pub fn burn_policy(sd: &StateDict, device: &burn::tensor::Device) -> Policy {
 }
 
 /// One batched burn forward of the first `b` views; the Q values `[b, N_ACTIONS]`.
-pub fn burn_batch(policy: &Policy, x: &Inputs, b: usize, device: &burn::tensor::Device) -> Vec<f32> {
+pub fn burn_batch(
+    policy: &Policy,
+    x: &Inputs,
+    b: usize,
+    device: &burn::tensor::Device,
+) -> Vec<f32> {
     let rows = x.rows[..b * R * F].to_vec();
     let allow = x.allow[..b * R * R].to_vec();
     let obs = Tensor::<3>::from_data(TensorData::new(rows, [b, R, F]), device);
