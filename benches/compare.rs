@@ -6,8 +6,9 @@
 //! Inputs: the R = 16 entity views of 64 agents of a synthetic team (padding rows included,
 //! the protocol of `benches/burn.rs`). Every implementation's Q values are compared with
 //! agtrl-core f32's before timing (burn and torch within 1e-4; int8 is printed, not checked:
-//! it is a quantized network). Times are medians of repeated calls, per agent; the ratio
-//! column is each row's time over agtrl-core f32's.
+//! it is a quantized network). Times are per agent: for agtrl-core the median of single
+//! steps over the 64 views in turn, for burn and torch the median of repeated forward calls
+//! divided by the batch; the ratio column is each row's time over agtrl-core f32's.
 //!
 //! The Python is `$AGTRL_PYTHON` if set, else `python3`; "skipped" when it has no `torch`.
 //!
@@ -23,6 +24,7 @@ use std::io::Write;
 use std::process::{Command, Stdio};
 
 use agtrl_core::model::Model;
+use agtrl_core::policy::step;
 use agtrl_core::scratch::Scratch;
 use burn_side::{Inputs, R, burn_batch, burn_policy, core_batch, inputs};
 use common::{A, F, FFN, H, N_ACTIONS, median_time};
@@ -144,10 +146,27 @@ fn main() {
             format!("max abs ΔQ vs f32 = {:.2e}", max_diff(&q8, &q)),
         ),
     ] {
-        let mut qq = vec![0.0; BATCH * N_ACTIONS];
-        let t = median_time(5, 300, || {
-            core_batch(model, &x, BATCH, &mut scratch, &mut qq)
-        });
+        // The median over single steps (each one agent's view, in turn): a sample as short
+        // as one step is rarely cut by the scheduler on a shared machine, where a whole
+        // 64-agent pass often is.
+        let mut times = Vec::with_capacity(300 * BATCH);
+        for _ in 0..300 {
+            for i in 0..BATCH {
+                let t0 = std::time::Instant::now();
+                let out = step(
+                    model,
+                    &x.rows[i * R * F..(i + 1) * R * F],
+                    &x.masks[i * R..(i + 1) * R],
+                    None,
+                    &mut scratch,
+                )
+                .expect("core step");
+                std::hint::black_box(out.greedy);
+                times.push(t0.elapsed());
+            }
+        }
+        times.sort();
+        let t = times[times.len() / 2].mul_f64(BATCH as f64);
         rows.push(Row {
             what: format!("{name} ({kernels}), one agent per step"),
             batch: 1,
