@@ -685,13 +685,12 @@ mod tests {
         v.iter().flat_map(|x| x.to_le_bytes()).collect()
     }
 
-    /// `v` as LeF32 at byte offset `shift` of a fresh buffer (misaligned when `shift % 4 != 0`).
-    fn le(buf: &mut Vec<u8>, v: &[f32], shift: usize) -> LeF32<'static> {
-        buf.clear();
-        buf.resize(shift, 0);
+    /// `v`'s bytes after `shift` zero bytes: `LeF32::new(&buf[shift..])` is then misaligned
+    /// when `shift % 4 != 0`.
+    fn shifted(v: &[f32], shift: usize) -> Vec<u8> {
+        let mut buf = std::vec![0u8; shift];
         buf.extend(bytes(v));
-        let leaked: &'static [u8] = std::boxed::Box::leak(buf.clone().into_boxed_slice());
-        LeF32::new(&leaked[shift..]).unwrap()
+        buf
     }
 
     fn isa() -> Avx2Fma {
@@ -721,8 +720,8 @@ mod tests {
             let (x, rest) = seed.split_at(k);
             let (w, rest) = rest.split_at(n * k);
             let b = &rest[..n];
-            let mut buf = Vec::new();
-            let (wl, bl) = (le(&mut buf, w, 0), le(&mut buf, b, 0));
+            let (wb, bb) = (shifted(w, 0), shifted(b, 0));
+            let (wl, bl) = (LeF32::new(&wb).unwrap(), LeF32::new(&bb).unwrap());
             let mut portable = std::vec![0.0f32; n];
             kernels::linear_portable(x, wl, bl, &mut portable);
             let mut simd = std::vec![0.0f32; n];
@@ -734,9 +733,10 @@ mod tests {
                 let d = (simd[o] as f64 - portable[o] as f64).abs();
                 prop_assert!(d <= tol, "o={o} simd={} portable={} tol={tol}", simd[o], portable[o]);
             }
-            let (wm, bm) = (le(&mut buf, w, shift), le(&mut buf, b, shift));
+            let (wmb, bmb) = (shifted(w, shift), shifted(b, shift));
+            let (wm, bm) = (&wmb[shift..], &bmb[shift..]);
             let mut misaligned = std::vec![0.0f32; n];
-            isa().linear(x, wm.as_bytes(), bm.as_bytes(), &mut misaligned);
+            isa().linear(x, wm, bm, &mut misaligned);
             prop_assert_eq!(simd, misaligned);
         }
 
@@ -747,8 +747,8 @@ mod tests {
             let (x, rest) = seed.split_at(n);
             let (g, rest) = rest.split_at(n);
             let b = &rest[..n];
-            let mut buf = Vec::new();
-            let (gl, bl) = (le(&mut buf, g, 1), le(&mut buf, b, 0));
+            let (gb, bb) = (shifted(g, 1), shifted(b, 0));
+            let (gl, bl) = (LeF32::new(&gb[1..]).unwrap(), LeF32::new(&bb).unwrap());
             let mut portable = x.to_vec();
             kernels::layer_norm_portable(&mut portable, gl, bl, kernels::LAYER_NORM_EPS);
             let mut simd = x.to_vec();
