@@ -5,7 +5,8 @@
 //! row, softmax policy over the available actions), exactly as the PyTorch reference
 //! `shared/reference/agtrl_reference.py` defines it, plus the communication graph and
 //! observation builder that feed it. No heap, no `alloc`, no `unsafe` (except
-//! [`quant::dsp`]'s register-only DSP instructions), no panics on any input:
+//! [`quant::dsp`]'s register-only DSP instructions and, on x86-64 hosts, the AVX2 + FMA
+//! intrinsics behind [`simd`]), no panics on any input:
 //! weights are a validated zero-copy view over bytes (they can stay in flash), activations
 //! live in a caller-owned [`scratch::Scratch`] sized by const generics.
 //!

@@ -23,7 +23,7 @@
 //!   `exp < 1.7·10⁻³⁸`). The end-to-end Q values still meet the PyTorch fixtures' `1e-5`.
 //!
 //! # Unsafe
-//! The only `unsafe` code of this module is in [`x86`] (the crate otherwise denies it, and
+//! The only `unsafe` code of this module is in `simd/x86.rs` (the crate otherwise denies it, and
 //! `quant::dsp` holds the Arm `asm!`): calls of `#[target_feature]` functions, made only
 //! through a token that proves the CPU has the features, and unaligned loads and stores
 //! through pointers taken from slices whose length covers every lane read or written.
