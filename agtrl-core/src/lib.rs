@@ -5,7 +5,8 @@
 //! row, softmax policy over the available actions), exactly as the PyTorch reference
 //! `fixtures/agtrl_reference.py` defines it, plus the communication graph and
 //! observation builder that feed it. No heap, no `alloc`, no `unsafe` (except
-//! [`quant::dsp`]'s Armv7E-M DSP assembly), no panics on any input:
+//! [`quant::dsp`]'s Armv7E-M DSP assembly and, on x86-64 hosts with the `std` feature,
+//! the AVX2 + FMA intrinsics behind [`simd`]), no panics on any input:
 //! weights are a validated zero-copy view over bytes (they can stay in flash), activations
 //! live in a caller-owned [`scratch::Scratch`] sized by const generics.
 //!
@@ -69,6 +70,7 @@
 //!   [`le::I16s`], [`le::LeI64s`]) and the header's field reads.
 //! * [`error`]: [`error::LoadError`], [`error::StepError`], [`error::WriteError`].
 //! * [`graph`], [`obs`], [`rng`]: communication graph, observation matrix, PRNG.
+//! * [`simd`]: which host kernels run (AVX2 + FMA with the `std` feature on x86-64).
 //! * [`quant`]: the int8 path (same loader and step API; the file's precision tag selects it):
 //!   [`quant::fixed`] (fixed-point requantization), [`quant::kernels`] (int8 linear kernels),
 //!   [`quant::dsp`] (the Armv7E-M assembly) and [`quant::model`], the int8 network in one file
@@ -88,6 +90,9 @@
     )
 )]
 
+#[cfg(feature = "std")]
+extern crate std;
+
 pub mod config;
 pub mod error;
 pub mod format;
@@ -100,3 +105,4 @@ pub mod policy;
 pub mod quant;
 pub mod rng;
 pub mod scratch;
+pub mod simd;
