@@ -397,8 +397,9 @@ pub fn plot(run_dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `agtrl replay-trace`: replays every file (folders expand to their `*.json`), prints the
-/// errors per file, fails when any file is malformed or deviates by more than 1e-9.
+/// `agtrl replay-trace`: replays every file (folders expand to their `*.json`), mpe2 or
+/// SMAX by the file's header, prints the errors per field and file, fails when any file
+/// is malformed or deviates beyond its tolerances.
 pub fn replay_trace(paths: &[PathBuf]) -> anyhow::Result<()> {
     let mut files = Vec::new();
     for p in paths {

@@ -32,6 +32,7 @@ pub mod mpe;
 pub mod policy;
 pub mod registry;
 pub mod smac;
+pub mod smax;
 pub mod trace;
 pub mod vec_env;
 

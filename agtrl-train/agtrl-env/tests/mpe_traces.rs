@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use agtrl_env::trace::{TOLERANCE, json_files_in, replay_file, replay_files};
+use agtrl_env::trace::json_files_in;
+use agtrl_env::trace::mpe::{TOLERANCE, replay_file, replay_files};
 
 /// The recorded mpe2 traces (`tests/fixtures/mpe/`, made by the `gen.py` kept beside them).
 /// Missing fixtures fail the test: they are the proof of fidelity.

@@ -1,11 +1,11 @@
-//! `agtrl`: train, evaluate and plot AGTRL policies; replay mpe2 traces.
+//! `agtrl`: train, evaluate and plot AGTRL policies; replay mpe2 and SMAX traces.
 //!
 //! ```text
 //! agtrl train --env spread --steps 200000 --seed 42 --out runs/spread-42
 //! agtrl eval --run runs/spread-42 --episodes 100 --comm-dropout 0.4
 //! agtrl plot --run runs/spread-42
 //! agtrl summary runs/spread-42 runs/spread-123 runs/spread-456
-//! agtrl replay-trace shared/fixtures/mpe/*.json
+//! agtrl replay-trace agtrl-train/agtrl-env/tests/fixtures/mpe agtrl-train/agtrl-env/tests/fixtures/smax
 //! ```
 
 use std::path::PathBuf;
@@ -86,7 +86,8 @@ enum Cmd {
         #[arg(long, default_value_t = 600)]
         minibatch: usize,
     },
-    /// Replay mpe2 traces and check them to 1e-9.
+    /// Replay mpe2 traces (checked to 1e-9) and JaxMARL SMAX traces (per step and
+    /// free-running; tolerances in agtrl-env's `trace::smax`), by each file's header.
     ReplayTrace {
         /// Trace files or folders of them.
         #[arg(required = true)]

@@ -1,5 +1,7 @@
-//! `agtrl-replay-trace <trace.json | dir>...`: replay mpe2 traces and print the max abs
-//! errors per file; exit 1 if any file is malformed or deviates by more than 1e-9.
+//! `agtrl-replay-trace <trace.json | dir>...`: replay mpe2 and JaxMARL SMAX traces (by
+//! the file's header) and print the max abs errors per field and file; exit 1 if any
+//! file is malformed or deviates beyond its tolerances (mpe2: 1e-9; SMAX: see
+//! `agtrl_env::trace::smax`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -1,4 +1,4 @@
-//! Replay of mpe2 reference traces (the JSON format of `shared/fixtures/mpe/`).
+//! Replay of mpe2 reference traces (the JSON format of `tests/fixtures/mpe/`).
 //!
 //! A trace holds the initial state of one episode and, per step, the actions of every
 //! agent and what mpe2 returned. [`replay_file`] rebuilds the scenario from the trace's
@@ -9,7 +9,7 @@
 //! distance to `init`.
 //!
 //! ```no_run
-//! use agtrl_env::trace::{replay_file, TOLERANCE};
+//! use agtrl_env::trace::mpe::{replay_file, TOLERANCE};
 //! let report = replay_file("../shared/fixtures/mpe/simple_spread_N3_seed1.json".as_ref())?;
 //! assert!(report.max_error() <= TOLERANCE);
 //! # Ok::<(), agtrl_env::EnvError>(())
@@ -184,7 +184,7 @@ impl fmt::Display for TraceReport {
     }
 }
 
-fn malformed(path: &Path, reason: impl Into<String>) -> EnvError {
+pub(crate) fn malformed(path: &Path, reason: impl Into<String>) -> EnvError {
     EnvError::MalformedTrace {
         path: path.to_path_buf(),
         reason: reason.into(),
@@ -342,8 +342,13 @@ pub fn replay_file(path: &Path) -> Result<TraceReport, EnvError> {
         path: path.to_path_buf(),
         source,
     })?;
+    replay_text(path, &text)
+}
+
+/// [`replay_file`] on the file's text, already read.
+pub(crate) fn replay_text(path: &Path, text: &str) -> Result<TraceReport, EnvError> {
     let tr: TraceJson =
-        serde_json::from_str(&text).map_err(|e| malformed(path, format!("JSON: {e}")))?;
+        serde_json::from_str(text).map_err(|e| malformed(path, format!("JSON: {e}")))?;
     let mut env = build_env(&tr, path)?;
     let n = env.n_world_agents();
 
@@ -425,18 +430,4 @@ pub fn replay_files(paths: &[PathBuf]) -> Result<Vec<TraceReport>, EnvError> {
         out.push(r);
     }
     Ok(out)
-}
-
-/// The `*.json` files of a directory, sorted by name. Errors if it cannot be read.
-pub fn json_files_in(dir: &Path) -> Result<Vec<PathBuf>, EnvError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| EnvError::TraceIo {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let mut v: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    v.sort();
-    Ok(v)
 }
