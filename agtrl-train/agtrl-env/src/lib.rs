@@ -18,8 +18,9 @@
 //! ```
 //!
 //! * [`mpe`]: Spread and Predator-Prey, f64, matching mpe2 to ≤ 1e-9 on its traces;
-//! * [`smac`]: the SMAC-style micromanagement simulator;
-//! * [`trace`]: replay of mpe2 traces; [`policy`]: scripted reference policies;
+//! * [`smax`]: JaxMARL's SMAX (StarCraft-like micromanagement), bit-exact on its traces;
+//! * [`smac`]: `smac:<map>`, SMAX with its heuristic enemy and AGTRL's entity view;
+//! * [`trace`]: replay of mpe2 and SMAX traces; [`policy`]: scripted MPE policies;
 //! * [`vec_env`]: many copies stepped in parallel with rayon.
 
 #![forbid(unsafe_code)]

@@ -3,7 +3,7 @@
 use crate::mpe::{MpeEnv, PreyPolicy, SpreadConfig, TagConfig};
 use crate::{EnvError, MultiAgentEnv};
 
-/// The registered names (`smac:<scenario>` stands for every SMAC-style map).
+/// The registered names (`smac:<scenario>` stands for every SMAX map).
 pub const ENV_NAMES: [&str; 3] = ["spread", "tag", "smac:<scenario>"];
 
 /// Options for [`make_env`]; `None` keeps the scenario default.
@@ -24,9 +24,6 @@ pub struct EnvOptions {
     /// SMAC: enemy-id columns in the entity view (see
     /// [`SmacEnv::set_enemy_ids`](crate::smac::SmacEnv::set_enemy_ids)); default off.
     pub smac_enemy_ids: Option<bool>,
-    /// SMAC: the built-in opponent (see [`OpponentAi`](crate::smac::OpponentAi)); default
-    /// focus fire.
-    pub smac_opponent: Option<crate::smac::OpponentAi>,
 }
 
 /// Build the environment called `name`: `spread`, `tag` or `smac:<scenario>`.
@@ -43,14 +40,6 @@ pub fn make_env(name: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv +
         return Err(EnvError::InvalidParam {
             name: "smac_enemy_ids",
             reason: format!("only the smac:<scenario> environments have enemy ids, not {name}"),
-        });
-    }
-    if opts.smac_opponent.is_some() && !name.starts_with("smac:") {
-        return Err(EnvError::InvalidParam {
-            name: "smac_opponent",
-            reason: format!(
-                "only the smac:<scenario> environments have an opponent AI, not {name}"
-            ),
         });
     }
     match name {
@@ -97,7 +86,7 @@ fn make_smac(scenario: &str, opts: &EnvOptions) -> Result<Box<dyn MultiAgentEnv 
 }
 
 /// The SMAC map `scenario` (without the `smac:` prefix) as the concrete [`SmacEnv`](crate::smac::SmacEnv),
-/// for callers that need its battle (scripted teachers); [`make_env`]`("smac:<scenario>")`
+/// for callers that need its world (reference policies); [`make_env`]`("smac:<scenario>")`
 /// boxes exactly this. Options a SMAC map fixes are refused, as there.
 pub fn make_smac_env(scenario: &str, opts: &EnvOptions) -> Result<crate::smac::SmacEnv, EnvError> {
     // The SMAC maps fix their teams and limits; refuse options that would be ignored.
@@ -115,11 +104,7 @@ pub fn make_smac_env(scenario: &str, opts: &EnvOptions) -> Result<crate::smac::S
             reason: format!("not configurable for smac:{scenario} (the map fixes it)"),
         });
     }
-    let config = crate::smac::SmacConfig {
-        opponent: opts.smac_opponent.unwrap_or_default(),
-        ..crate::smac::SmacConfig::default()
-    };
-    let mut env = crate::smac::SmacEnv::new(scenario, config)?;
+    let mut env = crate::smac::SmacEnv::new(scenario)?;
     if let Some(on) = opts.smac_enemy_ids {
         env.set_enemy_ids(on)?;
     }

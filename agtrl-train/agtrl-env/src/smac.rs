@@ -1,50 +1,34 @@
-//! A SMAC-style micromanagement simulator — **not StarCraft II**.
+//! `smac:<map>`: SMAX's rules (JaxMARL's StarCraft-like simulator, [`crate::smax`]) behind
+//! the crate's [`MultiAgentEnv`](crate::MultiAgentEnv), with AGTRL's entity view.
 //!
-//! A small, deterministic 2D combat simulator in the spirit of SMAClite
-//! (`uoe-agents/smaclite`) and SMAX (JaxMARL): units with health, shields (regenerating),
-//! armour, damage with a bonus vs armoured, weapon cooldowns, attack ranges, speeds and
-//! collision radii ([`units`]); SMAC's scenarios with SMAC's episode limits
-//! ([`scenario`]); SMAC's discrete actions, availability masks and reward, and SMAC-like
-//! observation and state vectors ([`features`]); a built-in opponent that attack-moves to
-//! the nearest of our units and focuses fire; scripted reference policies ([`scripted`]); a look-ahead planner as a training teacher
-//! ([`planner`]).
-//! It does not run, link or imitate the StarCraft II engine: no pathfinding beyond
-//! sliding along walls, no RVO collision avoidance, no abilities or upgrades, and its
-//! numbers (win rates, returns) are not comparable with results on real SMAC.
+//! The controlled agents are SMAX's allies; the enemies play SMAX's heuristic AI
+//! ([`crate::smax::heuristic`], the enemy of JaxMARL's `HeuristicEnemySMAX`). Rules,
+//! observations (`flat_obs` = SMAX's `unit_list` observation), world state, available
+//! actions, rewards and the step limit are SMAX's, replayed bit for bit against recorded
+//! JaxMARL traces ([`crate::trace::smax`]). What agtrl adds is in [`env`] (the entity
+//! view, the curriculum handicap, agtrl's RNG for the random draws) and [`policy`]
+//! (reference ally policies and the win-rate protocol). It is not StarCraft II: numbers
+//! compare with published SMAX results, not with SMAC on the real game.
 //!
 //! ```
-//! use agtrl_env::smac::{Battle, ScriptedPolicy, SmacConfig, SmacPolicy};
+//! use agtrl_env::smac::{HeuristicPolicy, SmacEnv, evaluate};
 //!
-//! let mut battle = Battle::by_name("5m_vs_6m", SmacConfig::default(), 42).unwrap();
-//! let mut policy = ScriptedPolicy;
-//! let mut actions = vec![0; battle.n_allies()];
-//! let mut ret = 0.0;
-//! while !battle.is_done() {
-//!     policy.act(&battle, &mut actions);
-//!     ret += battle.step(&actions).unwrap().reward;
-//! }
-//! assert!(ret >= 0.0 && ret <= 20.0 + 1e-3);
+//! let mut env = SmacEnv::new("3m")?;
+//! let mut policy = HeuristicPolicy::new(1);
+//! let stats = evaluate(&mut env, &mut policy, 4, 1000)?;
+//! assert_eq!(stats.episodes, 4);
+//! assert!(stats.mean_return >= 0.0 && stats.mean_return <= 2.0 + 1e-4);
 //!
-//! // Unknown scenarios are an error that lists the valid names.
-//! let err = Battle::by_name("3m", SmacConfig::default(), 0).unwrap_err();
+//! // Unknown maps are an error that lists the valid names.
+//! let err = SmacEnv::new("3mm").unwrap_err();
 //! assert!(err.to_string().contains("5m_vs_6m"));
+//! # Ok::<(), agtrl_env::EnvError>(())
 //! ```
 
 pub mod env;
 pub mod features;
-pub mod planner;
-pub mod scenario;
-pub mod scripted;
-pub mod sim;
-pub mod units;
+pub mod policy;
 
-pub use env::{SMAC_RADIUS, SmacEnv};
-pub use features::{ENTITY_FEAT_DIM, ENTITY_FEATURES, Layout};
-pub use planner::Planner;
-pub use scenario::{SCENARIOS, Scenario, Terrain, scenario_names};
-pub use scripted::{
-    RandomPolicy, RetreatPolicy, ScriptedPolicy, SmacPolicy, StopPolicy, WinStats, evaluate,
-    evaluate_battle,
-};
-pub use sim::{Battle, Command, OpponentAi, SmacConfig, SmacStep, Unit};
-pub use units::{UnitStats, UnitType};
+pub use env::{MAX_AGENTS, MAX_ENEMY_IDS, SMAC_RADIUS, SmacEnv};
+pub use features::{ENTITY_FEAT_DIM, ENTITY_FEATURES};
+pub use policy::{HeuristicPolicy, RandomPolicy, SmacPolicy, WinStats, evaluate};

@@ -51,8 +51,10 @@ fn same_seed_same_metrics_greedy_and_sampled() {
             // A different episode seed gives different episodes.
             let c =
                 deploy::evaluate(&mut *e, &m, &EvalConfig { seed: 43, ..cfg }, None).expect("eval");
-            assert_ne!(
-                a.metrics.episode_returns, c.metrics.episode_returns,
+            // (An untrained SMAC team may deal no damage: compare lengths there too.)
+            assert!(
+                a.metrics.episode_returns != c.metrics.episode_returns
+                    || a.metrics.mean_steps != c.metrics.mean_steps,
                 "{name}"
             );
         }

@@ -1,11 +1,12 @@
-//! A SMAC step, observation, state, masks and entity view allocate nothing.
-use agtrl_env::smac::{ScriptedPolicy, SmacConfig, SmacEnv, SmacPolicy};
+//! A SMAC step (SMAX rules, heuristic enemy), the observations, state, masks and entity
+//! view allocate nothing.
+use agtrl_env::smac::SmacEnv;
 use agtrl_env::{MultiAgentEnv, ObsView};
 
 #[test]
 fn smac_step_and_views_do_not_allocate() {
-    for name in ["5m_vs_6m", "27m_vs_30m", "MMM2", "corridor", "3s5z_vs_3s6z"] {
-        let mut env = SmacEnv::new(name, SmacConfig::default()).unwrap();
+    for name in ["5m_vs_6m", "27m_vs_30m", "3s5z_vs_3s6z", "smacv2_10_units"] {
+        let mut env = SmacEnv::new(name).unwrap();
         env.set_view(ObsView {
             dropout: 0.3,
             drop_edges: Some(2),
@@ -20,16 +21,21 @@ fn smac_step_and_views_do_not_allocate() {
         let mut rows = vec![0.0; s.n_agents * s.max_rows * s.feat_dim];
         let mut allow = vec![0u64; s.n_agents * s.max_rows];
         let mut acts = vec![0usize; s.n_agents];
-        let mut policy = ScriptedPolicy;
         env.reset(3);
         let mut steps = 0;
         let info = allocation_counter::measure(|| {
             while !env.is_done() {
-                policy.act(env.battle(), &mut acts);
+                env.avail_actions(&mut avail).unwrap();
+                // The first available attack, else walk east (stop when dead).
+                for (i, a) in acts.iter_mut().enumerate() {
+                    let row = &avail[i * s.n_actions..(i + 1) * s.n_actions];
+                    *a = (5..s.n_actions)
+                        .find(|&k| row[k])
+                        .unwrap_or(if row[1] { 1 } else { 4 });
+                }
                 env.step_into(&acts, &mut rewards).unwrap();
                 env.flat_obs(&mut obs).unwrap();
                 env.state(&mut state).unwrap();
-                env.avail_actions(&mut avail).unwrap();
                 env.entity_obs(&mut rows, &mut allow).unwrap();
                 steps += 1;
             }

@@ -1,21 +1,22 @@
 //! The entity view's optional enemy-id columns (`SmacEnv::set_enemy_ids`): which attack
-//! action (`6 + j`) hits which enemy row.
+//! action (`5 + j`) hits which enemy row.
 
-use agtrl_env::smac::{ENTITY_FEAT_DIM, ScriptedPolicy, SmacConfig, SmacEnv, SmacPolicy};
+use agtrl_env::smac::{ENTITY_FEAT_DIM, HeuristicPolicy, SmacEnv, SmacPolicy};
 use agtrl_env::{EnvError, EnvOptions, MultiAgentEnv, make_env};
 
 const SIGHT: f32 = 9.0;
 
-/// A 5m_vs_6m battle played with the scripted policy until every agent sees an enemy.
+/// A 5m_vs_6m battle played with the heuristic until every agent sees an enemy.
 fn engaged(ids: bool) -> SmacEnv {
-    let mut env = SmacEnv::new("5m_vs_6m", SmacConfig::default()).unwrap();
+    let mut env = SmacEnv::new("5m_vs_6m").unwrap();
     env.set_enemy_ids(ids).unwrap();
     env.reset(1003);
     let n = env.spec().n_agents;
     let mut actions = vec![0; n];
     let mut rewards = vec![0.0; n];
+    let mut policy = HeuristicPolicy::new(5);
     for _ in 0..4 {
-        ScriptedPolicy.act(env.battle(), &mut actions);
+        policy.act(&env, &mut actions);
         env.step_into(&actions, &mut rewards).unwrap();
     }
     env
@@ -31,7 +32,7 @@ fn view(env: &mut SmacEnv) -> (Vec<f32>, Vec<u64>) {
 
 #[test]
 fn off_by_default_and_the_spec_grows_by_one_column_per_enemy() {
-    let mut env = SmacEnv::new("5m_vs_6m", SmacConfig::default()).unwrap();
+    let mut env = SmacEnv::new("5m_vs_6m").unwrap();
     assert!(!env.enemy_ids());
     assert_eq!(env.spec().base_feat_dim, ENTITY_FEAT_DIM);
     env.set_enemy_ids(true).unwrap();
@@ -44,7 +45,7 @@ fn off_by_default_and_the_spec_grows_by_one_column_per_enemy() {
     env.set_enemy_ids(false).unwrap();
     assert_eq!(env.spec().feat_dim, ENTITY_FEAT_DIM + 2);
     // The largest map fits (30 enemies).
-    let mut big = SmacEnv::new("27m_vs_30m", SmacConfig::default()).unwrap();
+    let mut big = SmacEnv::new("27m_vs_30m").unwrap();
     big.set_enemy_ids(true).unwrap();
     assert_eq!(big.spec().base_feat_dim, ENTITY_FEAT_DIM + 30);
 }
@@ -62,8 +63,11 @@ fn each_enemy_row_names_the_enemy_it_shows_and_nothing_else_changes() {
     );
     let (fa, fb) = (plain.spec().feat_dim, with.spec().feat_dim);
     let (n, r) = (with.spec().n_agents, with.spec().max_rows);
-    let na = with.battle().n_allies();
-    let units = with.battle().units().to_vec();
+    let na = with.world().n_allies();
+    let st = with.world().state().clone();
+    let mut avail = vec![false; n * with.spec().n_actions];
+    with.avail_actions(&mut avail).unwrap();
+    let a_n = with.spec().n_actions;
     let mut enemy_rows = 0;
     for i in 0..n {
         for k in 0..r {
@@ -73,7 +77,7 @@ fn each_enemy_row_names_the_enemy_it_shows_and_nothing_else_changes() {
             assert_eq!(&ra[..ENTITY_FEAT_DIM], &rb[..ENTITY_FEAT_DIM]);
             assert_eq!(&ra[fa - 2..], &rb[fb - 2..]);
             let ids = &rb[ENTITY_FEAT_DIM..fb - 2];
-            if rb[6] != 1.0 {
+            if rb[5] != 1.0 {
                 assert!(ids.iter().all(|&v| v == 0.0), "agent {i} row {k}");
                 continue;
             }
@@ -82,22 +86,18 @@ fn each_enemy_row_names_the_enemy_it_shows_and_nothing_else_changes() {
             assert_eq!(ids.iter().filter(|&&v| v != 0.0).count(), 1);
             let j = ids.iter().position(|&v| v == 1.0).unwrap();
             // The row's relative position is that of enemy j.
-            let (me, e) = (&units[i], &units[na + j]);
-            assert!(e.alive);
+            let (me, e) = (st.pos[i], st.pos[na + j]);
+            assert!(st.alive[na + j]);
             assert!(
-                (rb[0] - (e.x - me.x) / SIGHT).abs() < 1e-6,
+                (rb[0] - (e[0] - me[0]) / SIGHT).abs() < 1e-6,
                 "agent {i} enemy {j}"
             );
             assert!(
-                (rb[1] - (e.y - me.y) / SIGHT).abs() < 1e-6,
+                (rb[1] - (e[1] - me[1]) / SIGHT).abs() < 1e-6,
                 "agent {i} enemy {j}"
             );
-            // ... and its targetable column is the availability of action 6 + j.
-            assert_eq!(
-                rb[7] == 1.0,
-                with.battle().action_available(i, 6 + j),
-                "agent {i} enemy {j}"
-            );
+            // ... and its attackable column is the availability of action 5 + j.
+            assert_eq!(rb[6] == 1.0, avail[i * a_n + 5 + j], "agent {i} enemy {j}");
         }
     }
     assert!(

@@ -1,25 +1,30 @@
-//! `SmacEnv` behind the common `MultiAgentEnv` interface: sizes, layouts, entity view,
-//! buffer errors, determinism.
+//! `SmacEnv` (SMAX rules, heuristic enemy) behind the common `MultiAgentEnv` interface:
+//! sizes, maps, placement, determinism, episode end, errors, entity view, handicap, and
+//! the heuristic-vs-heuristic win rates against JaxMARL's.
 
-use agtrl_env::smac::{ENTITY_FEAT_DIM, SmacConfig, SmacEnv};
+use agtrl_env::smac::{
+    ENTITY_FEAT_DIM, HeuristicPolicy, RandomPolicy, SmacEnv, SmacPolicy, evaluate,
+};
+use agtrl_env::smax::maps::MAPS;
+use agtrl_env::smax::{SmaxConfig, UnitType};
 use agtrl_env::vec_env::VecEnv;
-use agtrl_env::{EnvError, MultiAgentEnv, ObsView};
+use agtrl_env::{EnvError, EnvOptions, MultiAgentEnv, ObsView, make_env};
 
 fn env(name: &str) -> SmacEnv {
-    SmacEnv::new(name, SmacConfig::default()).unwrap()
+    SmacEnv::new(name).unwrap()
 }
 
 #[test]
-fn observation_and_state_sizes_match_smac() {
-    // (scenario, agents, actions, obs_dim, state_dim): SMAC's sizes for these maps with
-    // its default options (obs_last_action off, state_last_action on).
+fn sizes_are_smax_sizes() {
+    // (map, agents, actions, obs_dim, state_dim). 5m_vs_6m's obs and state sizes are the
+    // `derived` header of the recorded JaxMARL trace; the others follow SMAX's formulas
+    // 13·(n − 1) + 10 and 12·n.
     let table = [
-        ("5m_vs_6m", 5, 12, 55, 98),
-        ("27m_vs_30m", 27, 36, 285, 1170),
-        ("3s5z_vs_3s6z", 8, 15, 136, 230),
-        ("6h_vs_8z", 6, 14, 78, 140),
-        ("MMM2", 10, 18, 176, 322),
-        ("corridor", 6, 30, 156, 282),
+        ("5m_vs_6m", 5, 11, 140, 132),
+        ("3s5z_vs_3s6z", 8, 14, 218, 204),
+        ("6h_vs_8z", 6, 13, 179, 168),
+        ("27m_vs_30m", 27, 35, 738, 684),
+        ("3m", 3, 8, 75, 72),
     ];
     for (name, n, a, obs, state) in table {
         let s = env(name).spec().clone();
@@ -28,96 +33,162 @@ fn observation_and_state_sizes_match_smac() {
             (n, a, obs, state),
             "{name}"
         );
+        assert_eq!(s.episode_limit, 101, "SMAX ends on step max_steps + 1");
     }
-    let s = env("5s10z").spec().clone();
-    assert_eq!((s.n_agents, s.n_actions, s.n_entities), (15, 21, 30));
-    assert_eq!(s.name, "smac:5s10z");
+    let s = env("3s5z_vs_3s6z").spec().clone();
+    assert_eq!(s.name, "smac:3s5z_vs_3s6z");
     assert_eq!(s.agent_names[0], "stalker_0");
-    assert_eq!(s.agent_names[5], "zealot_0");
-    assert_eq!(s.episode_limit, 200);
+    assert_eq!(s.agent_names[3], "zealot_0");
+    assert_eq!(s.n_entities, 17);
     assert_eq!(s.feature_names.len(), ENTITY_FEAT_DIM);
     assert_eq!(s.feat_dim, ENTITY_FEAT_DIM + 2);
 }
 
 #[test]
-fn unknown_scenario_lists_valid_names() {
-    let e = SmacEnv::new("mmm2", SmacConfig::default()).unwrap_err();
+fn every_map_builds_and_plays() {
+    let names: Vec<&str> = MAPS.iter().map(|m| m.name).collect();
+    for want in [
+        "2s3z",
+        "3s5z",
+        "5m_vs_6m",
+        "10m_vs_11m",
+        "27m_vs_30m",
+        "3s5z_vs_3s6z",
+        "3s_vs_5z",
+        "6h_vs_8z",
+        "3m",
+        "8m",
+        "25m",
+        "smacv2_5_units",
+        "smacv2_10_units",
+        "smacv2_20_units",
+        "8m_vs_9m",
+        "5s10z",
+    ] {
+        assert!(names.contains(&want), "{want} missing");
+    }
+    for m in &MAPS {
+        assert_eq!(m.extension, ["8m_vs_9m", "5s10z"].contains(&m.name));
+        let mut e = env(m.name);
+        let s = evaluate(&mut e, &mut RandomPolicy::new(3), 2, 5).unwrap();
+        assert_eq!(s.episodes, 2, "{}", m.name);
+        assert!(s.mean_steps >= 1.0 && s.mean_steps <= 101.0, "{}", m.name);
+    }
+    let e = SmacEnv::new("MMM2").unwrap_err();
     assert!(matches!(e, EnvError::UnknownScenario { .. }));
-    assert!(e.to_string().contains("MMM2"), "{e}");
+    assert!(e.to_string().contains("3s5z_vs_3s6z"), "{e}");
 }
 
 #[test]
-fn flat_obs_hand_computed() {
+fn placement_follows_smax_reset() {
     let mut e = env("5m_vs_6m");
-    e.reset(0);
-    let spec = e.spec().clone();
-    let mut obs = vec![0.0; spec.n_agents * spec.obs_dim];
-    e.flat_obs(&mut obs).unwrap();
-    // At reset the enemies are about 14 units away, beyond the sight range: enemy blocks
-    // are zero; the allies stand close together and are visible.
-    let o = &obs[..spec.obs_dim];
-    assert_eq!(&o[..4], &[1.0, 1.0, 1.0, 1.0]);
-    assert!(o[4..4 + 6 * 5].iter().all(|&v| v == 0.0));
-    assert_eq!(o[34], 1.0);
-    assert_eq!(o[38], 1.0);
-    assert_eq!(o[spec.obs_dim - 1], 1.0, "own health fraction");
+    for seed in 0..20 {
+        e.reset(seed);
+        let s = e.world().state();
+        for (i, p) in s.pos.iter().enumerate() {
+            // (W/4, H/2) and (3W/4, H/2) ± 2 per coordinate, then one push-apart.
+            let cx = if i < 5 { 8.0 } else { 24.0 };
+            assert!(
+                (p[0] - cx).abs() < 2.5 && (p[1] - 16.0).abs() < 2.5,
+                "{p:?}"
+            );
+        }
+        assert!(s.health.iter().all(|&h| h == 45.0));
+        assert!(s.cooldown.iter().all(|&c| c == 0.0));
+    }
+    // The SMACv2 generator draws unit types; the enemies copy the allies'.
+    let mut g = env("smacv2_10_units");
+    let mut kinds = std::collections::BTreeSet::new();
+    for seed in 0..10 {
+        g.reset(seed);
+        let t = &g.world().state().types;
+        assert_eq!(t[..10], t[10..]);
+        kinds.extend(t.iter().copied());
+    }
+    assert_eq!(kinds.len(), UnitType::ALL.len(), "all six types appear");
+}
 
-    // Agent 0 at (10, 16); enemy 0 at (13, 20), 5 away, at 30 of 45 health; agent 1 at
-    // (10, 7), 9 away (not visible: SMAC uses distance < sight range); the rest far away.
-    {
-        let b = e.battle_mut();
-        let far = [(2.0, 30.0), (3.0, 30.0), (4.0, 30.0)];
-        let units = b.units_mut();
-        (units[0].x, units[0].y) = (10.0, 16.0);
-        (units[1].x, units[1].y) = (10.0, 7.0);
-        for (k, i) in [2, 3, 4].into_iter().enumerate() {
-            (units[i].x, units[i].y) = far[k];
-        }
-        for j in 0..6 {
-            (units[5 + j].x, units[5 + j].y) = (30.0, 2.0 + j as f32);
-        }
-        (units[5].x, units[5].y) = (13.0, 20.0);
-        units[5].hp = 30.0;
-        units[0].hp = 36.0;
+fn play(e: &mut SmacEnv, seed: u64) -> (Vec<f32>, Vec<[f32; 2]>, usize) {
+    let mut p = RandomPolicy::new(seed);
+    e.reset(seed);
+    let n = e.spec().n_agents;
+    let (mut a, mut r, mut rs) = (vec![0; n], vec![0.0; n], Vec::new());
+    while !e.is_done() {
+        p.act(e, &mut a);
+        e.step_into(&a, &mut r).unwrap();
+        rs.push(r[0]);
     }
-    e.flat_obs(&mut obs).unwrap();
-    let o = &obs[..spec.obs_dim];
-    let want_enemy0 = [1.0, 5.0 / 9.0, 3.0 / 9.0, 4.0 / 9.0, 30.0 / 45.0];
-    for (k, w) in want_enemy0.iter().enumerate() {
-        assert!(
-            (o[4 + k] - w).abs() < 1e-6,
-            "enemy feature {k}: {} vs {w}",
-            o[4 + k]
-        );
-    }
-    assert!(
-        o[9..34].iter().all(|&v| v == 0.0),
-        "other enemies out of sight"
-    );
-    assert!(o[34..54].iter().all(|&v| v == 0.0), "allies out of sight");
-    assert!((o[54] - 0.8).abs() < 1e-6, "own health 36/45");
+    (rs, e.world().state().pos.clone(), e.t())
 }
 
 #[test]
-fn state_holds_last_actions() {
-    let mut e = env("5m_vs_6m");
+fn same_seed_same_episode() {
+    let mut a = env("3s5z_vs_3s6z");
+    let mut b = env("3s5z_vs_3s6z");
+    assert_eq!(play(&mut a, 11), play(&mut b, 11));
+    assert_ne!(play(&mut a, 11).1, play(&mut a, 12).1);
+}
+
+#[test]
+fn step_limit_truncates_on_step_max_plus_one() {
+    let cfg = SmaxConfig {
+        max_steps: 3,
+        ..SmaxConfig::default()
+    };
+    let mut e = SmacEnv::with_config("3m", cfg).unwrap();
+    assert_eq!(e.spec().episode_limit, 4);
     e.reset(1);
-    e.step(&[2, 3, 4, 5, 1]).unwrap();
-    let mut st = vec![0.0; e.spec().state_dim];
-    e.state(&mut st).unwrap();
-    let base = 5 * 4 + 6 * 3;
-    let acts = &st[base..];
-    for (i, a) in [2, 3, 4, 5, 1].into_iter().enumerate() {
-        let row = &acts[i * 12..(i + 1) * 12];
-        assert_eq!(row.iter().sum::<f32>(), 1.0);
-        assert_eq!(row[a], 1.0);
+    let mut r = vec![0.0; 3];
+    for t in 1..=4 {
+        // Everyone stops; at 16 apart nobody sees anybody in four steps.
+        let s = e.step_into(&[4, 4, 4], &mut r).unwrap();
+        assert_eq!(s.truncated, t == 4, "step {t}");
+        assert!(!s.terminated);
+        assert_eq!(s.info.won, (t == 4).then_some(false));
     }
-    // Ally 0: health 1, cooldown 0, position relative to the centre over the map size.
-    assert_eq!(st[0], 1.0);
-    assert_eq!(st[1], 0.0);
-    let u = &e.battle().units()[0];
-    assert_eq!(st[2], (u.x - 16.0) / 32.0);
-    assert_eq!(st[3], (u.y - 16.0) / 32.0);
+    assert!(matches!(
+        e.step_into(&[4, 4, 4], &mut r),
+        Err(EnvError::EpisodeOver { .. })
+    ));
+}
+
+#[test]
+fn errors_change_nothing() {
+    let mut e = env("5m_vs_6m");
+    let s = e.spec().clone();
+    let before = e.world().state().clone();
+    let mut r = vec![0.0; 5];
+    assert!(matches!(
+        e.flat_obs(&mut [0.0; 3]),
+        Err(EnvError::BufferSize { .. })
+    ));
+    assert!(matches!(
+        e.step_into(&[4; 4], &mut r),
+        Err(EnvError::WrongActionCount { .. })
+    ));
+    assert!(matches!(
+        e.step_into(&[4, 4, 4, 4, 11], &mut r),
+        Err(EnvError::ActionOutOfRange { .. })
+    ));
+    // At the start every enemy is out of range: attacking is unavailable.
+    match e.step_into(&[4, 4, 4, 4, 5], &mut r) {
+        Err(EnvError::ActionUnavailable {
+            agent, available, ..
+        }) => {
+            assert_eq!(agent, 4);
+            assert_eq!(available, [0, 1, 2, 3, 4]);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        e.step_into(&[4; 5], &mut [0.0; 2]),
+        Err(EnvError::BufferSize { .. })
+    ));
+    assert_eq!(e.world().state(), &before);
+    assert_eq!(e.t(), 0);
+    let mut avail = vec![false; s.n_agents * s.n_actions];
+    e.avail_actions(&mut avail).unwrap();
+    assert!(avail.chunks(s.n_actions).all(|r| r[..5] == [true; 5]));
 }
 
 #[test]
@@ -131,37 +202,52 @@ fn entity_view_rows_and_masks() {
     e.reset(2);
     let s = e.spec().clone();
     assert_eq!(s.max_rows, 11);
-    let mut rows = vec![0.0; s.n_agents * s.max_rows * s.feat_dim];
+    let f = s.feat_dim;
+    let mut rows = vec![0.0; s.n_agents * s.max_rows * f];
     let mut allow = vec![0u64; s.n_agents * s.max_rows];
     let st = e.entity_obs(&mut rows, &mut allow).unwrap();
-    // Omnidirectional r = 15: every teammate is a neighbour (5 * 4 edges); the enemies
-    // are 14 away, beyond the sight range 9: rows = self + 4 teammates.
+    // Omnidirectional r = 15: every teammate is a neighbour (5 · 4 edges); the enemies
+    // are about 16 away, beyond the marines' sight 9: rows = self + 4 teammates.
     assert_eq!(st.edges, 20);
     assert_eq!(st.rows_cut, 0);
-    let f = s.feat_dim;
     let agent0 = &rows[..s.max_rows * f];
-    // Self row: AG_IN = 1, IS_AG = 1, health 1, type marine.
-    assert_eq!(agent0[f - 2], 1.0);
-    assert_eq!(agent0[f - 1], 1.0);
-    assert_eq!(agent0[3], 1.0);
-    assert_eq!(agent0[8], 1.0);
-    // Rows 1-4 are teammates (IS_AG = 1, AG_IN = 0, is_enemy = 0); rows 5.. are padding.
+    assert_eq!(
+        (agent0[f - 2], agent0[f - 1]),
+        (1.0, 1.0),
+        "self: AG_IN, IS_AG"
+    );
+    assert_eq!(agent0[3], 1.0, "full health");
+    assert_eq!(agent0[7], 1.0, "marine");
     for r in 1..5 {
         let row = &agent0[r * f..(r + 1) * f];
-        assert_eq!((row[f - 2], row[f - 1], row[6]), (0.0, 1.0, 0.0));
+        assert_eq!((row[f - 2], row[f - 1], row[5]), (0.0, 1.0, 0.0));
         assert!(row[2] > 0.0 && row[2] < 15.0 / 9.0);
     }
     assert!(agent0[5 * f..].iter().all(|&v| v == 0.0));
     assert_eq!(allow[0], 0b11111);
-    // Walk into sight of the enemies: enemy rows appear (is_enemy = 1, IS_AG = 0).
+    // Walk east into sight of the (approaching) enemies: enemy rows appear, and their
+    // `attackable` column is the attack's availability.
+    let mut r = vec![0.0; 5];
     for _ in 0..3 {
-        e.step(&[4, 4, 4, 4, 4]).unwrap();
+        e.step_into(&[1; 5], &mut r).unwrap();
     }
     e.entity_obs(&mut rows, &mut allow).unwrap();
-    let agent0 = &rows[..s.max_rows * f];
-    let enemy_rows = (1..s.max_rows)
-        .filter(|&r| agent0[r * f + 6] == 1.0 && agent0[r * f + f - 1] == 0.0)
-        .count();
+    let mut avail = vec![false; s.n_agents * s.n_actions];
+    e.avail_actions(&mut avail).unwrap();
+    let mut enemy_rows = 0;
+    for i in 0..5 {
+        for k in 1..s.max_rows {
+            let row = &rows[(i * s.max_rows + k) * f..(i * s.max_rows + k + 1) * f];
+            if row[5] == 1.0 {
+                enemy_rows += 1;
+                assert_eq!(row[f - 1], 0.0);
+                assert!(row[2] < 1.0, "within sight");
+                if row[6] == 1.0 {
+                    assert!(avail[i * s.n_actions + 5..(i + 1) * s.n_actions].contains(&true));
+                }
+            }
+        }
+    }
     assert!(enemy_rows > 0);
 }
 
@@ -178,13 +264,15 @@ fn entity_view_is_deterministic_under_dropout() {
         let s = e.spec().clone();
         let mut rows = vec![0.0; s.n_agents * s.max_rows * s.feat_dim];
         let mut allow = vec![0u64; s.n_agents * s.max_rows];
+        let mut r = vec![0.0; s.n_agents];
         let mut out = Vec::new();
         for t in 0..5 {
             for _ in 0..calls {
                 e.entity_obs(&mut rows, &mut allow).unwrap();
             }
             out.push((rows.clone(), allow.clone()));
-            e.step(&[if t % 2 == 0 { 4 } else { 1 }; 8]).unwrap();
+            e.step_into(&[if t % 2 == 0 { 4 } else { 1 }; 8], &mut r)
+                .unwrap();
         }
         out
     };
@@ -192,127 +280,71 @@ fn entity_view_is_deterministic_under_dropout() {
 }
 
 #[test]
-fn buffer_and_action_errors() {
-    let mut e = env("MMM2");
-    let s = e.spec().clone();
-    assert!(matches!(
-        e.flat_obs(&mut [0.0; 3]),
-        Err(EnvError::BufferSize {
-            what: "flat_obs",
-            ..
-        })
-    ));
-    assert!(matches!(
-        e.state(&mut [0.0; 3]),
-        Err(EnvError::BufferSize { .. })
-    ));
-    assert!(matches!(
-        e.avail_actions(&mut [false; 3]),
-        Err(EnvError::BufferSize { .. })
-    ));
-    let mut rows = vec![0.0; 7];
-    let mut allow = vec![0u64; s.n_agents * s.max_rows];
-    assert!(matches!(
-        e.entity_obs(&mut rows, &mut allow),
-        Err(EnvError::BufferSize { .. })
-    ));
-    let mut rewards = vec![0.0; 2];
-    assert!(matches!(
-        e.step_into(&[1; 10], &mut rewards),
-        Err(EnvError::BufferSize {
-            what: "rewards",
-            ..
-        })
-    ));
-    assert!(matches!(
-        e.step(&[1; 9]),
-        Err(EnvError::WrongActionCount { .. })
-    ));
-    assert!(matches!(
-        e.step(&[99; 10]),
-        Err(EnvError::ActionOutOfRange { .. })
-    ));
-    assert_eq!(e.t(), 0);
-    let mut avail = vec![false; s.n_agents * s.n_actions];
-    e.avail_actions(&mut avail).unwrap();
-    assert!(avail.chunks(s.n_actions).all(|r| r[1] && !r[0]));
+fn handicap_scales_the_enemies_start_health() {
+    let mut e = env("5m_vs_6m");
+    e.set_handicap(0.5).unwrap();
+    e.reset(4);
+    let h = &e.world().state().health;
+    assert!(h[..5].iter().all(|&x| x == 45.0));
+    assert!(h[5..].iter().all(|&x| x == 22.5));
+    assert!(e.set_handicap(0.0).is_err());
+    assert!(e.set_handicap(f32::NAN).is_err());
+    e.set_handicap(1.0).unwrap();
+    e.reset(4);
+    assert!(e.world().state().health.iter().all(|&x| x == 45.0));
 }
 
 #[test]
-fn vec_env_runs_smac_and_reports_win_metrics() {
-    let mut v = VecEnv::from_fn(2, |_| SmacEnv::new("5m_vs_6m", SmacConfig::default())).unwrap();
+fn vec_env_and_make_env_run_smac() {
+    let mut v = VecEnv::from_fn(2, |_| SmacEnv::new("5m_vs_6m")).unwrap();
     v.reset(5);
     let s = v.spec().clone();
     let mut rewards = vec![0.0; 2 * s.n_agents];
     let mut status = vec![agtrl_env::StepStatus::default(); 2];
     let mut finished = Vec::new();
-    for _ in 0..200 {
-        // Stop is always available to the living; the dead need the no-op.
-        let actions: Vec<usize> = v
-            .envs()
-            .iter()
-            .flat_map(|e| e.battle().units()[..5].iter().map(|u| usize::from(u.alive)))
-            .collect();
-        v.step(&actions, &mut rewards, &mut status).unwrap();
+    for _ in 0..250 {
+        // Stop is always available; the heuristic enemy walks over and wins.
+        v.step(&vec![4; 2 * s.n_agents], &mut rewards, &mut status)
+            .unwrap();
         finished.extend(v.take_finished());
         if finished.len() >= 2 {
             break;
         }
     }
-    assert!(finished.len() >= 2, "standing still loses within the limit");
+    assert!(finished.len() >= 2, "standing still ends within the limit");
     assert!(
         finished
             .iter()
             .all(|m| m.won == Some(false) && m.success() == Some(0.0))
     );
+    let boxed = make_env("smac:5m_vs_6m", &EnvOptions::default()).unwrap();
+    assert_eq!(boxed.spec(), env("5m_vs_6m").spec());
+    assert!(
+        make_env(
+            "smac:5m_vs_6m",
+            &EnvOptions {
+                n_agents: Some(3),
+                ..EnvOptions::default()
+            }
+        )
+        .is_err()
+    );
 }
 
+/// JaxMARL's heuristic-vs-heuristic win rates (the fixtures' README: 0 of 20 on every
+/// asymmetric map, 40 % on 3m and 60 % on 8m over 20 episodes) with our port on both
+/// sides and agtrl's RNG: the asymmetric maps are (almost) never won, the symmetric ones
+/// about half the time.
 #[test]
-fn entity_view_fov_follows_heading_and_rows_are_cut_nearest_first() {
-    let cfg = SmacConfig {
-        spawn_jitter: false,
-        ..SmacConfig::default()
-    };
-    // No jitter: our 5 marines stand in a 3×3 grid (cell 0.8) around (9, 16); agent 0 at
-    // (8.2, 15.2) faces +x (towards the enemy). Teammates 1 (0°), 2 (0°) and 4 (45°) are
-    // within its ±60° field of view, 3 (90°) is not.
-    let mut e = SmacEnv::new("5m_vs_6m", cfg).unwrap();
-    e.reset(0);
-    let u = &e.battle().units()[..5];
-    assert_eq!((u[0].x, u[0].y), (9.0 - 0.8, 16.0 - 0.8));
-    let s = e.spec().clone();
-    let f = s.feat_dim;
-    let mut rows = vec![0.0; s.n_agents * s.max_rows * f];
-    let mut allow = vec![0u64; s.n_agents * s.max_rows];
-    e.entity_obs(&mut rows, &mut allow).unwrap();
-    let teammates = |rows: &[f32]| {
-        (1..s.max_rows)
-            .filter(|&r| rows[r * f + f - 1] == 1.0)
-            .count()
-    };
-    assert_eq!(teammates(&rows[..s.max_rows * f]), 3);
-    e.set_view(ObsView {
-        fov_deg: 360.0,
-        ..ObsView::with_radius(15.0)
-    })
-    .unwrap();
-    e.entity_obs(&mut rows, &mut allow).unwrap();
-    assert_eq!(teammates(&rows[..s.max_rows * f]), 4);
-    // Three rows: self and the two nearest teammates; the rest is cut and counted.
-    e.set_view(ObsView {
-        fov_deg: 360.0,
-        max_rows: 3,
-        ..ObsView::with_radius(15.0)
-    })
-    .unwrap();
-    let s = e.spec().clone();
-    assert_eq!(s.max_rows, 3);
-    let mut rows = vec![0.0; s.n_agents * 3 * f];
-    let mut allow = vec![0u64; s.n_agents * 3];
-    let st = e.entity_obs(&mut rows, &mut allow).unwrap();
-    assert_eq!(st.rows_cut, 5 * 2, "each agent sees 4 teammates, keeps 2");
-    // Agent 0's kept teammates are its two nearest (1 and 3, both 0.8 away).
-    for r in 1..3 {
-        assert!((rows[r * f + 2] - 0.8 / 9.0).abs() < 1e-6);
+fn heuristic_allies_match_jaxmarls_win_rates() {
+    for name in ["5m_vs_6m", "3s5z_vs_3s6z", "6h_vs_8z"] {
+        let s = evaluate(&mut env(name), &mut HeuristicPolicy::new(1), 100, 1000).unwrap();
+        println!("{name}: {s:?}");
+        assert!(s.win_rate() <= 0.05, "{name}: {s:?}");
+    }
+    for name in ["3m", "8m"] {
+        let s = evaluate(&mut env(name), &mut HeuristicPolicy::new(1), 200, 1000).unwrap();
+        println!("{name}: {s:?}");
+        assert!((0.25..=0.75).contains(&s.win_rate()), "{name}: {s:?}");
     }
 }

@@ -1,37 +1,45 @@
-//! [`SmacEnv`]: the simulator behind the crate's [`MultiAgentEnv`] interface.
+//! [`SmacEnv`]: SMAX behind the crate's [`MultiAgentEnv`] interface.
 //!
-//! Agents are our units in scenario order (`marine_0`, `marine_1`, ...). Rewards are
-//! SMAC's shared team reward (every agent gets the same number). The flat observation,
-//! the state and the entity rows are documented in [`super::features`].
+//! * **Agents** are SMAX's allies in unit order, named `<type>_<k>` (`marine_0`, ...).
+//!   Actions are SMAX's: 0 north, 1 east, 2 south, 3 west, 4 stop, 5 + k attack enemy k;
+//!   an unavailable action (SMAX's mask, [`MultiAgentEnv::avail_actions`]) is an error.
+//! * **Enemies** play SMAX's heuristic ([`Heuristic`]), stepped as `HeuristicEnemySMAX`
+//!   steps it: decided from the enemies' observations before the step.
+//! * **Randomness** (start positions, cooldown jitter, the heuristic's pick of a visible
+//!   enemy) comes from agtrl's RNG seeded by [`MultiAgentEnv::reset`]'s seed; the
+//!   distributions are SMAX's, the draws are not JAX's. Same seed, same episode.
+//! * **Rewards** are SMAX's (shared by all agents, dead ones too): the enemies' health
+//!   lost this step over their maximum, averaged over enemies, plus 1 for a won battle.
+//!   The maximum return is 2.
+//! * **Episode end**: `terminated` when a team is dead, `truncated` when SMAX's step
+//!   limit ends it (on step 101, `episode_limit`).
+//! * `flat_obs` is SMAX's `unit_list` observation, `state` SMAX's world state.
 //!
-//! **Entity view.** Built with agtrl-core's [`CommGraph`] and [`ObsBuilder`], the code the
-//! deployed policy uses. Graph nodes are our agents; a unit's heading is its last
-//! direction of motion (at the start: towards the enemy, +x). Dead agents are placed far
-//! outside the map for the graph, so they have no edges, and are never pushed as rows.
-//! Rows: 0 = self (columns `dx`, `dy` hold the position relative to the map centre, over
-//! the sight range, since the relative position of self is always 0), then teammates
-//! reached by graph edges, then living enemies within the sight range 9, cut to
-//! `max_rows` nearest first. A dead agent gets only its (all-zero-health) self row.
-//! Dropout draws come from a stream derived from the reset seed and the step, so they
-//! do not depend on how often the view is asked for.
+//! **Entity view** (agtrl's addition). Built with agtrl-core's [`CommGraph`] and
+//! [`ObsBuilder`], the code the deployed policy uses. Graph nodes are the agents; a
+//! unit's heading is its last direction of motion (at the start +x, towards the
+//! enemy). Dead agents are placed far outside the map for the graph, so they have no
+//! edges. Rows: 0 = self, then teammates reached by graph edges (alive), then enemies the
+//! agent sees (SMAX's visibility: alive and within its sight range), cut to `max_rows`
+//! nearest first; features in [`super::features`]. A dead agent gets only its self row.
+//! Dropout draws come from a stream derived from the reset seed and the step.
 //!
 //! **Enemy ids** (off by default, [`SmacEnv::set_enemy_ids`]): `n_enemies` more columns
-//! `enemy_0 ..`, a one-hot of the enemy's index on enemy rows (zero on other rows). The
-//! policy's action `6 + j` attacks enemy j, but rows are sorted by distance and carry no
-//! index, so without these columns a policy that reads only the rows cannot tell which
-//! attack action hits which enemy it sees.
+//! `enemy_0 ..`, a one-hot of the enemy's index on enemy rows, so that a policy reading
+//! only rows can tell which attack action `5 + k` hits which enemy it sees.
+//!
+//! **Handicap** (agtrl's addition, for training curricula only): with
+//! [`MultiAgentEnv::set_handicap`] the enemies start with that fraction of their health.
 
 use agtrl_core::graph::{CommGraph, GraphConfig, GraphMode, heading_from_velocity};
 use agtrl_core::obs::{FLAG_COLUMNS, MAX_ROWS, ObsBuilder, RoleFlags};
 use agtrl_core::rng::Rng;
 
-use super::features::{
-    ENTITY_FEAT_DIM, ENTITY_FEATURES, Layout, enemy_visible, entity_row_into, flat_obs_into,
-    state_into,
-};
-use super::scenario::{MAP_HEIGHT, MAP_WIDTH, Scenario};
-use super::sim::{Battle, SIGHT_RANGE, SmacConfig};
-use crate::env::check_len;
+use super::features::{ENTITY_FEAT_DIM, ENTITY_FEATURES, entity_row_into, visible};
+use crate::env::{check_actions, check_handicap, check_len};
+use crate::smax::heuristic::{Heuristic, HeuristicState, nth_set_bit};
+use crate::smax::maps::SmaxMap;
+use crate::smax::{Outcome, Smax, SmaxConfig, UnitType};
 use crate::{
     EntityStats, EnvError, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepStatus,
 };
@@ -49,11 +57,17 @@ fn view_error(e: impl std::fmt::Display) -> EnvError {
     EnvError::EntityView(e.to_string())
 }
 
-/// The SMAC-style simulator as a [`MultiAgentEnv`].
+/// A SMAX battle as a [`MultiAgentEnv`] (module docs).
 #[derive(Debug, Clone)]
 pub struct SmacEnv {
-    battle: Battle,
-    layout: Layout,
+    map: &'static SmaxMap,
+    world: Smax,
+    enemy: Heuristic,
+    enemy_states: Vec<HeuristicState>,
+    rng: Rng,
+    handicap: f32,
+    done: bool,
+    outcome: Option<Outcome>,
     spec: EnvSpec,
     view: ObsView,
     seed: u64,
@@ -63,49 +77,68 @@ pub struct SmacEnv {
     pos: Vec<[f32; 2]>,
     headings: Vec<f32>,
     enemy_ids: bool,
+    // Scratch, allocated once.
+    obs: Vec<f32>,
+    enemy_actions: Vec<usize>,
+    avail: Vec<bool>,
+}
+
+fn agent_names(types: &[UnitType]) -> Vec<String> {
+    let mut counts = [0usize; crate::smax::N_UNIT_TYPES];
+    types
+        .iter()
+        .map(|t| {
+            let k = &mut counts[t.index()];
+            *k += 1;
+            format!("{}_{}", t.name(), *k - 1)
+        })
+        .collect()
 }
 
 impl SmacEnv {
-    /// The scenario called `name` (e.g. `5m_vs_6m`) with `config`, reset with seed 0, and
-    /// the paper's default view (r = 15, 120° FOV). Unknown names are
-    /// [`EnvError::UnknownScenario`] with the list of valid names.
-    pub fn new(name: &str, config: SmacConfig) -> Result<Self, EnvError> {
-        let scenario = Scenario::by_name(name)?;
-        let battle = Battle::new(scenario, config, 0)?;
-        let n = battle.n_allies();
+    /// The map called `name` (e.g. `5m_vs_6m`, see [`crate::smax::maps::MAPS`]) with
+    /// SMAX's default settings, reset with seed 0, and the paper's default view (r = 15,
+    /// 120° FOV). Unknown names are [`EnvError::UnknownScenario`] listing the valid ones.
+    pub fn new(name: &str) -> Result<Self, EnvError> {
+        Self::with_config(name, SmaxConfig::default())
+    }
+
+    /// [`SmacEnv::new`] with other SMAX settings.
+    pub fn with_config(name: &str, config: SmaxConfig) -> Result<Self, EnvError> {
+        let map = SmaxMap::by_name(name)?;
+        let allies = map.allies();
+        let world = Smax::new(config, &allies, &map.enemies())?;
+        let n = world.n_allies();
         if n > MAX_AGENTS {
             return Err(EnvError::InvalidParam {
                 name: "scenario",
                 reason: format!("{n} agents, the entity view supports {MAX_AGENTS}"),
             });
         }
-        let layout = Layout::of(&battle);
-        let mut counts = [0usize; super::units::N_UNIT_TYPES];
-        let agent_names = battle.units()[..n]
-            .iter()
-            .map(|u| {
-                let k = &mut counts[u.ty.index()];
-                *k += 1;
-                format!("{}_{}", u.ty.name(), *k - 1)
-            })
-            .collect();
+        let enemy = Heuristic::new(&world, 1, true)?;
         let spec = EnvSpec {
-            name: format!("smac:{}", scenario.name),
-            agent_names,
+            name: format!("smac:{}", map.name),
+            agent_names: agent_names(&allies),
             n_agents: n,
-            n_actions: battle.n_actions(),
-            obs_dim: layout.obs_dim,
-            state_dim: layout.state_dim,
+            n_actions: world.n_ally_actions(),
+            obs_dim: world.obs_size(),
+            state_dim: world.world_state_size(),
             base_feat_dim: ENTITY_FEAT_DIM,
             feature_names: ENTITY_FEATURES.iter().map(|s| s.to_string()).collect(),
             feat_dim: 0,
             max_rows: 0,
-            n_entities: n + battle.n_enemies(),
-            episode_limit: scenario.episode_limit,
+            n_entities: world.n_units(),
+            episode_limit: config.max_steps as usize + 1,
         };
+        let ne = world.n_enemies();
         let mut env = Self {
-            battle,
-            layout,
+            map,
+            enemy,
+            enemy_states: vec![HeuristicState::default(); ne],
+            rng: Rng::new(0),
+            handicap: 1.0,
+            done: false,
+            outcome: None,
             spec,
             view: ObsView::with_radius(SMAC_RADIUS),
             seed: 0,
@@ -113,28 +146,43 @@ impl SmacEnv {
             graph: Box::new(Graph::new(GraphConfig::new(SMAC_RADIUS)).map_err(view_error)?),
             graph_step: None,
             pos: Vec::with_capacity(n),
-            headings: Vec::with_capacity(n),
+            headings: vec![0.0; n],
             enemy_ids: false,
+            obs: vec![0.0; world.obs_size()],
+            enemy_actions: vec![0; ne],
+            avail: vec![false; n * world.n_ally_actions()],
+            world,
         };
         env.set_view(ObsView::with_radius(SMAC_RADIUS))?;
+        env.reset(0);
         Ok(env)
     }
 
-    /// The underlying battle (units, scenario, masks).
-    pub fn battle(&self) -> &Battle {
-        &self.battle
+    /// The map.
+    pub fn map(&self) -> &'static SmaxMap {
+        self.map
     }
 
-    /// Mutable access to the battle, for tests and custom set-ups (the entity view's
-    /// graph is rebuilt on the next request).
-    pub fn battle_mut(&mut self) -> &mut Battle {
+    /// The SMAX world (state, observations, masks).
+    pub fn world(&self) -> &Smax {
+        &self.world
+    }
+
+    /// Mutable access to the world, for tests and custom set-ups (the entity view's graph
+    /// is rebuilt on the next request).
+    pub fn world_mut(&mut self) -> &mut Smax {
         self.graph_step = None;
-        &mut self.battle
+        &mut self.world
     }
 
-    /// The flat observation and state layout.
-    pub fn layout(&self) -> &Layout {
-        &self.layout
+    /// The enemies' heuristic states.
+    pub fn enemy_states(&self) -> &[HeuristicState] {
+        &self.enemy_states
+    }
+
+    /// How the episode ended (`None` while it runs).
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.outcome
     }
 
     /// Switch the enemy-id columns of the entity view on or off (module docs): with them,
@@ -142,7 +190,7 @@ impl SmacEnv {
     /// `enemy_0`, `enemy_1`, ... More than [`MAX_ENEMY_IDS`] enemies is
     /// [`EnvError::InvalidParam`] (nothing changes).
     pub fn set_enemy_ids(&mut self, on: bool) -> Result<(), EnvError> {
-        let ne = self.battle.n_enemies();
+        let ne = self.world.n_enemies();
         if on && ne > MAX_ENEMY_IDS {
             return Err(EnvError::InvalidParam {
                 name: "enemy_ids",
@@ -169,13 +217,14 @@ impl SmacEnv {
     fn dropout_rng(&self) -> Rng {
         let mut h = Rng::new(self.seed ^ 0x534d_4143_5f44_524f);
         let base = h.next_u64();
-        let mut r = Rng::new(base ^ (self.battle.t() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let t = self.world.state().step as u64;
+        let mut r = Rng::new(base ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         r.next_u64();
         r
     }
 
     fn ensure_graph(&mut self) -> Result<(), EnvError> {
-        let t = self.battle.t();
+        let t = self.world.state().step as usize;
         if self.graph_step == Some(t) {
             return Ok(());
         }
@@ -189,17 +238,16 @@ impl SmacEnv {
             });
         self.graph.set_config(cfg).map_err(view_error)?;
         self.pos.clear();
-        self.headings.clear();
-        let far = 4.0 * (MAP_WIDTH + MAP_HEIGHT) + 2.0 * view.radius;
-        for (i, u) in self.battle.units()[..self.spec.n_agents].iter().enumerate() {
-            if u.alive {
-                self.pos.push([u.x, u.y]);
+        let c = self.world.config();
+        let far = 4.0 * (c.map_width + c.map_height) + 2.0 * view.radius;
+        let s = self.world.state();
+        for i in 0..self.spec.n_agents {
+            if s.alive[i] {
+                self.pos.push(s.pos[i]);
             } else {
                 // Far outside the map and from each other: no edges.
                 self.pos.push([-far * (i as f32 + 1.0), -far]);
             }
-            self.headings
-                .push(heading_from_velocity([u.heading.0, u.heading.1], 0.0));
         }
         self.graph
             .build(&self.pos, &self.headings)
@@ -216,6 +264,13 @@ impl SmacEnv {
         self.graph_step = Some(t);
         Ok(())
     }
+
+    fn fill_avail(&mut self) {
+        let na = self.spec.n_actions;
+        for (i, row) in self.avail.chunks_exact_mut(na).enumerate() {
+            self.world.ally_avail_into(i, row);
+        }
+    }
 }
 
 impl MultiAgentEnv for SmacEnv {
@@ -223,16 +278,27 @@ impl MultiAgentEnv for SmacEnv {
         &self.spec
     }
 
-    /// The enemies start with `level` of their health and shield (see
-    /// [`Battle::set_enemy_health`]).
+    /// The enemies start with `level` of their health from the next reset on.
     fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
-        self.battle.set_enemy_health(level)
+        check_handicap(level)?;
+        self.handicap = level;
+        Ok(())
     }
 
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
-        self.battle.reset(seed);
+        self.rng = Rng::new(seed ^ 0x534d_4158_5f52_5354);
+        self.world.reset(self.map, &mut self.rng);
+        if self.handicap != 1.0 {
+            self.world.scale_enemy_health(self.handicap);
+        }
+        self.enemy_states
+            .iter_mut()
+            .for_each(|s| *s = HeuristicState::default());
         self.returns.iter_mut().for_each(|r| *r = 0.0);
+        self.headings.iter_mut().for_each(|h| *h = 0.0);
+        self.done = false;
+        self.outcome = None;
         self.graph.unfreeze();
         self.graph_step = None;
     }
@@ -243,35 +309,76 @@ impl MultiAgentEnv for SmacEnv {
         rewards: &mut [f32],
     ) -> Result<StepStatus, EnvError> {
         check_len("rewards", rewards.len(), self.spec.n_agents)?;
-        let s = self.battle.step(actions)?;
-        rewards.iter_mut().for_each(|r| *r = s.reward);
+        if self.done {
+            return Err(EnvError::EpisodeOver {
+                t: self.world.state().step as usize,
+                limit: self.spec.episode_limit,
+            });
+        }
+        self.fill_avail();
+        check_actions(
+            actions,
+            self.spec.n_agents,
+            self.spec.n_actions,
+            Some(&self.avail),
+        )?;
+        // The heuristic enemy decides from the state before the step.
+        let na = self.world.n_allies();
+        let rng = &mut self.rng;
+        for (e, (a, st)) in self
+            .enemy_actions
+            .iter_mut()
+            .zip(&mut self.enemy_states)
+            .enumerate()
+        {
+            self.world.obs_into(na + e, &mut self.obs);
+            let d = self.enemy.act(&self.obs, st, |vis, count| {
+                nth_set_bit(vis, rng.below(count))
+            });
+            *a = d.action;
+        }
+        let tps = self.world.config().time_per_step;
+        let r = self
+            .world
+            .step_discrete(actions, &self.enemy_actions, |_| {
+                -tps + 3.0 * tps * rng.next_f32()
+            })?;
+        let s = self.world.state();
+        for (h, m) in self.headings.iter_mut().zip(&s.prev_move) {
+            if m[0] != 0.0 || m[1] != 0.0 {
+                *h = heading_from_velocity(*m, *h);
+            }
+        }
+        rewards.iter_mut().for_each(|x| *x = r.reward);
         self.returns
             .iter_mut()
-            .for_each(|r| *r += f64::from(s.reward));
-        let done = s.terminated || s.truncated;
+            .for_each(|x| *x += f64::from(r.reward));
+        self.done = r.done;
+        self.outcome = r.outcome;
+        let truncated = r.outcome == Some(Outcome::TimeLimit);
         Ok(StepStatus {
-            terminated: s.terminated,
-            truncated: s.truncated,
+            terminated: r.done && !truncated,
+            truncated,
             info: StepInfo {
-                won: done.then_some(s.won),
+                won: r.done.then_some(r.outcome == Some(Outcome::Win)),
                 ..StepInfo::default()
             },
         })
     }
 
     fn t(&self) -> usize {
-        self.battle.t()
+        self.world.state().step as usize
     }
 
     fn is_done(&self) -> bool {
-        self.battle.is_done()
+        self.done
     }
 
     fn avail_actions(&self, out: &mut [bool]) -> Result<(), EnvError> {
         let na = self.spec.n_actions;
         check_len("avail_actions", out.len(), self.spec.n_agents * na)?;
         for (i, row) in out.chunks_exact_mut(na).enumerate() {
-            self.battle.avail_actions_into(i, row);
+            self.world.ally_avail_into(i, row);
         }
         Ok(())
     }
@@ -280,14 +387,14 @@ impl MultiAgentEnv for SmacEnv {
         let d = self.spec.obs_dim;
         check_len("flat_obs", out.len(), self.spec.n_agents * d)?;
         for (i, row) in out.chunks_exact_mut(d).enumerate() {
-            flat_obs_into(&self.battle, &self.layout, i, row);
+            self.world.obs_into(i, row);
         }
         Ok(())
     }
 
     fn state(&self, out: &mut [f32]) -> Result<(), EnvError> {
         check_len("state", out.len(), self.spec.state_dim)?;
-        state_into(&self.battle, &self.layout, out);
+        self.world.world_state_into(out);
         Ok(())
     }
 
@@ -326,10 +433,11 @@ impl MultiAgentEnv for SmacEnv {
             ag_in: self.view.ag_in,
             is_ag: self.view.is_ag,
         };
-        let battle = &self.battle;
+        let world = &self.world;
         let graph = &self.graph;
-        let units = battle.units();
-        let na = battle.n_allies();
+        let s = world.state();
+        let cfg = world.config();
+        let centre = [cfg.map_width / 2.0, cfg.map_height / 2.0];
         let mut stats = EntityStats {
             edges: graph.edge_count(),
             rows_cut: 0,
@@ -342,29 +450,29 @@ impl MultiAgentEnv for SmacEnv {
             .zip(allow.chunks_exact_mut(r))
             .enumerate()
         {
-            let me = &units[i];
-            entity_row_into(battle, i, i, feat);
-            feat[0] = (me.x - MAP_WIDTH / 2.0) / SIGHT_RANGE;
-            feat[1] = (me.y - MAP_HEIGHT / 2.0) / SIGHT_RANGE;
-            let mut b = ObsBuilder::new(rows_i, allow_i, f, flags, i, [me.x, me.y], feat)
-                .map_err(view_error)?;
-            if me.alive {
+            let me = s.pos[i];
+            let sight = cfg.units.sight_range[s.types[i].index()];
+            entity_row_into(world, i, i, feat);
+            feat[0] = (me[0] - centre[0]) / sight;
+            feat[1] = (me[1] - centre[1]) / sight;
+            let mut b =
+                ObsBuilder::new(rows_i, allow_i, f, flags, i, me, feat).map_err(view_error)?;
+            if s.alive[i] {
                 for &j in graph.neighbours(i) {
                     let j = usize::from(j);
-                    let o = &units[j];
-                    if !o.alive {
+                    if !s.alive[j] {
                         continue;
                     }
-                    entity_row_into(battle, i, j, feat);
-                    b.push_teammate(j, [o.x, o.y], feat).map_err(view_error)?;
+                    entity_row_into(world, i, j, feat);
+                    b.push_teammate(j, s.pos[j], feat).map_err(view_error)?;
                 }
-                for (e, eu) in units.iter().enumerate().skip(na) {
-                    if enemy_visible(battle, i, e) {
-                        entity_row_into(battle, i, e, feat);
+                for e in n..world.n_units() {
+                    if visible(world, i, e) {
+                        entity_row_into(world, i, e, feat);
                         if ids {
-                            feat[ENTITY_FEAT_DIM + e - na] = 1.0;
+                            feat[ENTITY_FEAT_DIM + e - n] = 1.0;
                         }
-                        b.push_entity([eu.x, eu.y], feat).map_err(view_error)?;
+                        b.push_entity(s.pos[e], feat).map_err(view_error)?;
                     }
                 }
             }
@@ -375,9 +483,9 @@ impl MultiAgentEnv for SmacEnv {
 
     fn episode_metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
-            steps: self.battle.t(),
+            steps: self.t(),
             agent_returns: self.returns.clone(),
-            won: Some(self.battle.won()),
+            won: Some(self.outcome == Some(Outcome::Win)),
             ..EpisodeMetrics::default()
         }
     }

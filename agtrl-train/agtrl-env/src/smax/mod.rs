@@ -365,6 +365,14 @@ impl Smax {
         self.push_apart();
     }
 
+    /// Multiply every enemy's health by `level` (agtrl's training handicap; SMAX has no
+    /// such setting). Call right after [`Smax::reset`].
+    pub fn scale_enemy_health(&mut self, level: f32) {
+        for h in &mut self.state.health[self.n_allies..] {
+            *h *= level;
+        }
+    }
+
     /// Decode one team's discrete actions into movement vectors and attack actions
     /// (SMAX's `_decode_discrete_actions`): an action ≥ 5 is an attack (movement 0),
     /// 4 is stop, 0..4 move. `team` 0 = allies, 1 = enemies. Out-of-range actions are
