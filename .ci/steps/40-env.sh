@@ -8,7 +8,7 @@ fixtures=agtrl-train/agtrl-env/tests/fixtures/mpe
 smax=agtrl-train/agtrl-env/tests/fixtures/smax
 cargo build --release -p agtrl-env --bin agtrl-replay-trace
 bin="${CARGO_TARGET_DIR:-target}/release/agtrl-replay-trace"
-"$bin" "$fixtures" agtrl-train/agtrl-env/tests/traces "$smax"
+"$bin" "$fixtures" agtrl-train/agtrl-env/tests/traces "$smax" "$smax-more"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 # A trace with one action changed (agent 0 at t = 4: 0 -> 1, anything else -> 0) must fail

@@ -11,6 +11,10 @@ fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/smax")
 }
 
+fn more_fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/smax-more")
+}
+
 fn smax(report: Report) -> agtrl_env::trace::SmaxReport {
     match report {
         Report::Smax(r) => *r,
@@ -22,8 +26,21 @@ fn smax(report: Report) -> agtrl_env::trace::SmaxReport {
 fn every_recorded_trace_replays_bit_for_bit() {
     let files = json_files_in(&fixtures()).unwrap();
     assert_eq!(files.len(), 5, "the five recorded SMAX traces: {files:?}");
+    check_exact(&files);
+}
+
+#[test]
+fn more_maps_and_wall_deaths_replay_bit_for_bit() {
+    let files = json_files_in(&more_fixtures()).unwrap();
+    assert_eq!(files.len(), 5, "{files:?}");
+    let outcomes = check_exact(&files);
+    assert!(outcomes.iter().any(|o| o.1 == "truncated"));
+    assert!(outcomes.iter().any(|o| o.1 == "win"));
+}
+
+fn check_exact(files: &[PathBuf]) -> Vec<(String, String, usize, usize)> {
     let mut outcomes = Vec::new();
-    for f in &files {
+    for f in files {
         let r = smax(replay_file(f).unwrap());
         println!("{r}");
         r.check().unwrap();
@@ -45,8 +62,22 @@ fn every_recorded_trace_replays_bit_for_bit() {
         }
         outcomes.push((r.scenario.clone(), r.outcome.clone(), r.steps, r.shots));
     }
-    // The fixtures' README table.
     outcomes.sort();
+    outcomes
+}
+
+#[test]
+fn the_main_traces_are_the_readme_table() {
+    let files = json_files_in(&fixtures()).unwrap();
+    let mut outcomes: Vec<_> = files
+        .iter()
+        .map(|f| {
+            let r = smax(replay_file(f).unwrap());
+            (r.scenario, r.outcome, r.steps, r.shots)
+        })
+        .collect();
+    outcomes.sort();
+    // The fixtures' README table.
     assert_eq!(
         outcomes,
         [

@@ -47,13 +47,11 @@ pub const OWN_FEATURES: usize = 10;
 pub const STATE_FEATURES: usize = 10;
 
 /// Up to this many units, XLA's CPU code computes the push-apart distance as
-/// `sqrt(fma(dx, dx, dy·dy))`; with more (48 and above were observed) as
-/// `sqrt(dx·dx + dy·dy)`. Between 25 and 47 units the choice is not pinned by a trace.
+/// `sqrt(fma(dx, dx, dy·dy))` (pinned by traces with 6 to 21 units, bit for bit); with
+/// more as `sqrt(dx·dx + dy·dy)`. With 50 and 57 units (25m, 27m_vs_30m) XLA also sums
+/// the push in an order this port does not reproduce: positions there agree to about
+/// 1e-5 per step, not to the bit.
 pub const FMA_DISTANCE_MAX_UNITS: usize = 24;
-/// Below this many units, XLA's CPU code divides the observed last attack action by
-/// `actions − 1` as a multiplication by its f32 reciprocal; from here on (11 units and
-/// more were observed) as a true division. 6 units (3m) pin the reciprocal.
-pub const RECIPROCAL_ATTACK_MAX_UNITS: usize = 8;
 /// Teams of at least this many units get the exact-zero movement table (XLA does not
 /// fuse the rotation into an FMA there); see [`move_vector`].
 pub const PLAIN_MOVE_MIN_TEAM: usize = 8;
@@ -644,8 +642,8 @@ impl Smax {
     /// Unit `i`'s observation (SMAX `unit_list`, [`Smax::obs_size`] floats) into `out`:
     /// a 13-value block per other unit j in [`Smax::observed_unit`] order, zero unless
     /// both are alive and j is within i's sight, `[health/maxhp, Δx·f32(1/sight),
-    /// Δy·f32(1/sight), last move (2), last attack/(actions_j − 1) (see
-    /// [`RECIPROCAL_ATTACK_MAX_UNITS`]),
+    /// Δy·f32(1/sight), last move (2), last attack/(actions_j − 1) (times the f32
+    /// reciprocal on maps with equal teams, as XLA computes it),
     /// clip(cooldown/base, 0, 1), type one-hot (6)]`; then i's own 10 values, zero if i
     /// is dead, `[health/maxhp, x/W, y/H, clip(cooldown/base, 0, 1), type one-hot (6)]`.
     ///
@@ -664,7 +662,7 @@ impl Smax {
         let inv_sight = 1.0f32 / sight;
         let pi = s.pos[i];
         let ally_i = i < self.n_allies;
-        let recip_attack = self.n_units() < RECIPROCAL_ATTACK_MAX_UNITS;
+        let recip_attack = self.n_allies == self.n_enemies;
         for k in 0..self.n_units() - 1 {
             let j = self.observed_unit(i, k);
             let pj = s.pos[j];
