@@ -69,9 +69,6 @@ pub struct EnvSetup {
     /// `agtrl train --smac-enemy-ids`).
     #[serde(default)]
     pub smac_enemy_ids: bool,
-    /// SMAC: the built-in opponent (`None` = the simulator's default, focus fire).
-    #[serde(default)]
-    pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
 }
 
 impl EnvSetup {
@@ -84,9 +81,10 @@ impl EnvSetup {
     }
 
     /// The environment and training view of an agtrl-train run folder's `config.json`
-    /// (`env`, `agents`, `view.radius`, `view.fov_deg`, `smac_enemy_ids`, `smac_opponent`, and the
+    /// (`env`, `agents`, `view.radius`, `view.fov_deg`, `smac_enemy_ids`, and the
     /// `no-dynamic` / `no-ag-in` / `no-is-ag` ablations), greedy, without the training
-    /// dropout.
+    /// dropout. A `smac_opponent` (agtrl's former SMAC simulator) is an error: SMAC runs
+    /// play SMAX's heuristic enemy.
     ///
     /// Read as plain JSON so agtrl-export does not depend on the trainer; a missing or
     /// mistyped field is an error naming it.
@@ -128,21 +126,19 @@ impl EnvSetup {
             Some(Value::Bool(b)) => *b,
             Some(_) => return Err(RunConfigError("`smac_enemy_ids` is not a bool".into())),
         };
-        let smac_opponent = match v.get("smac_opponent") {
-            None | Some(Value::Null) => None,
-            Some(Value::String(s)) => Some(
-                s.parse()
-                    .map_err(|e: EnvError| RunConfigError(format!("`smac_opponent`: {e}")))?,
-            ),
-            Some(_) => return Err(RunConfigError("`smac_opponent` is not a string".into())),
-        };
+        if v.get("smac_opponent").is_some() {
+            return Err(RunConfigError(
+                "`smac_opponent` belongs to agtrl's former SMAC simulator; smac:<map> now plays \
+                 SMAX's rules against its heuristic enemy (train the run again)"
+                    .into(),
+            ));
+        }
         Ok(Self {
             env,
             agents,
             radius,
             fov,
             smac_enemy_ids,
-            smac_opponent,
             static_graph: ablations.contains(&"no-dynamic"),
             no_ag_in: ablations.contains(&"no-ag-in"),
             no_is_ag: ablations.contains(&"no-is-ag"),
@@ -155,7 +151,6 @@ impl EnvSetup {
         let opts = EnvOptions {
             n_agents: self.agents,
             smac_enemy_ids: self.smac_enemy_ids.then_some(true),
-            smac_opponent: self.smac_opponent,
             ..EnvOptions::default()
         };
         let mut env = make_env(&self.env, &opts)?;
@@ -188,7 +183,7 @@ impl EnvSetup {
             Some(k) => k.to_string(),
         };
         format!(
-            "{} ({} agents, {} rows × {} features), radius {}, FOV {}°, dropout {}, drop-edges {drop}{}{}{}{}{}, {}",
+            "{} ({} agents, {} rows × {} features), radius {}, FOV {}°, dropout {}, drop-edges {drop}{}{}{}{}, {}",
             self.env,
             env.spec().n_agents,
             env.spec().max_rows,
@@ -203,10 +198,6 @@ impl EnvSetup {
                 ", enemy ids"
             } else {
                 ""
-            },
-            match self.smac_opponent {
-                Some(o) => format!(", opponent {}", o.name()),
-                None => String::new(),
             },
             match self.mode() {
                 ActionMode::Greedy => "greedy".to_string(),
@@ -540,10 +531,6 @@ pub struct EnvArgs {
     /// SMAC: enemy-id columns in the entity view (models trained with them).
     #[arg(long)]
     pub smac_enemy_ids: bool,
-    /// SMAC: the built-in opponent, `focus-fire` or `nearest` (default: the run's, else
-    /// focus-fire).
-    #[arg(long, value_parser = parse_opponent)]
-    pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
     /// Sample actions from the policy with this seed (default: greedy).
     #[arg(long)]
     pub sample: Option<u64>,
@@ -578,13 +565,8 @@ impl EnvArgs {
             max_rows: self.max_rows,
             sample_seed: self.sample,
             smac_enemy_ids: self.smac_enemy_ids || base.smac_enemy_ids,
-            smac_opponent: self.smac_opponent.or(base.smac_opponent),
         })
     }
-}
-
-fn parse_opponent(s: &str) -> Result<agtrl_env::smac::OpponentAi, String> {
-    s.parse().map_err(|e: EnvError| e.to_string())
 }
 
 /// The deployment subcommands of `agtrl-export`.

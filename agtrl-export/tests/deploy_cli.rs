@@ -392,26 +392,11 @@ fn run_config_fields_are_checked() {
     let (wide, narrow) = (ids.build().expect("env"), plain.build().expect("env"));
     assert!(wide.spec().feat_dim > narrow.spec().feat_dim);
     assert!(ids.describe(&*wide).contains("enemy ids"));
-    // ... and against the opponent they trained against.
-    let near = EnvSetup::from_run_config(r#"{"env": "smac:5m_vs_6m", "smac_opponent": "nearest"}"#)
-        .expect("valid");
-    assert_eq!(
-        near.smac_opponent,
-        Some(agtrl_env::smac::OpponentAi::Nearest)
-    );
-    assert!(
-        near.describe(&*near.build().expect("env"))
-            .contains("opponent nearest")
-    );
-    assert_eq!(ids.smac_opponent, None);
+    // Runs of agtrl's former SMAC simulator (with an opponent setting) are refused.
     for (bad, why) in [
         (
-            r#"{"env": "smac:5m_vs_6m", "smac_opponent": "sticky"}"#,
-            "focus-fire, nearest",
-        ),
-        (
-            r#"{"env": "smac:5m_vs_6m", "smac_opponent": 1}"#,
-            "`smac_opponent` is not a string",
+            r#"{"env": "smac:5m_vs_6m", "smac_opponent": "nearest"}"#,
+            "former SMAC simulator",
         ),
         ("not json", "expected"),
         (r#"{"env": 3}"#, "`env` is not a string"),

@@ -1,8 +1,8 @@
 //! Warm start: behaviour cloning of a teacher on the agent's own observation, before PPO
 //! fine-tunes the policy. Predator-Prey's teacher is the scripted chase-nearest predators
-//! (`chase`); SMAC's are the scripted focus-fire policy (`scripted`) and the blind
-//! look-ahead planner (`planner`, [`agtrl_env::smac::Planner`]: a centralised search over
-//! copies of the battle, which the decentralised student imitates from its local view).
+//! (`chase`); SMAC's is SMAX's heuristic playing our side (`heuristic`,
+//! [`agtrl_env::smac::HeuristicPolicy`]: attack the closest enemy in range, else walk
+//! towards a visible one).
 //!
 //! 1. [`chase_demos`] runs the run's own tag environment (same view, same prey) under
 //!    [`ScriptedKind::ChaseNearest`] and records every predator's entity rows and allow mask
@@ -20,7 +20,7 @@
 
 use agtrl_env::mpe::{MpeEnv, TagConfig};
 use agtrl_env::policy::{ScriptedKind, ScriptedPolicy};
-use agtrl_env::smac::{Planner, ScriptedPolicy as SmacScripted, SmacEnv, SmacPolicy};
+use agtrl_env::smac::{HeuristicPolicy, SmacEnv, SmacPolicy};
 use agtrl_env::{EnvError, MultiAgentEnv};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -38,17 +38,13 @@ use crate::training::{Learner, Ppo, TrainError, reset_seed};
 pub const REPORT_FILE: &str = "warm_start.json";
 
 /// The teachers and the environments they teach.
-pub const TEACHERS: [(&str, &str); 3] = [
-    ("chase", "tag"),
-    ("scripted", "smac:<scenario>"),
-    ("planner", "smac:<scenario>"),
-];
+pub const TEACHERS: [(&str, &str); 2] = [("chase", "tag"), ("heuristic", "smac:<scenario>")];
 
 /// Behaviour-cloning settings (`config.json` → `"warm_start"`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BcConfig {
-    /// Teacher: `chase` (Predator-Prey's chase-nearest), `scripted` (SMAC focus fire) or
-    /// `planner` (SMAC's blind look-ahead planner).
+    /// Teacher: `chase` (Predator-Prey's chase-nearest) or `heuristic` (SMAC: SMAX's
+    /// heuristic as our side).
     pub teacher: String,
     /// Demonstration episodes (10 % of them are held out for the agreement check).
     pub episodes: usize,
@@ -61,13 +57,6 @@ pub struct BcConfig {
     /// Probability that a demonstration step executes a random action instead of the
     /// teacher's (the label stays the teacher's).
     pub noise: f64,
-    /// `planner`: perturbed joint actions tried per step (each played out to the end).
-    #[serde(default = "default_planner_candidates")]
-    pub planner_candidates: usize,
-}
-
-fn default_planner_candidates() -> usize {
-    256
 }
 
 impl Default for BcConfig {
@@ -79,7 +68,6 @@ impl Default for BcConfig {
             lr: 1e-3,
             minibatch: 256,
             noise: 0.2,
-            planner_candidates: default_planner_candidates(),
         }
     }
 }
@@ -89,12 +77,9 @@ impl BcConfig {
     pub fn validate(&self) -> Result<(), String> {
         if !TEACHERS.iter().any(|(t, _)| *t == self.teacher) {
             return Err(format!(
-                "unknown --warm-start teacher `{}`; valid: chase, scripted, planner",
+                "unknown --warm-start teacher `{}`; valid: chase, heuristic",
                 self.teacher
             ));
-        }
-        if self.teacher == "planner" && self.planner_candidates == 0 {
-            return Err("--bc-planner-candidates must be > 0".into());
         }
         if self.episodes < 2 || self.epochs == 0 || self.minibatch == 0 {
             return Err("--bc-episodes must be >= 2, --bc-epochs and the minibatch > 0".into());
@@ -258,8 +243,8 @@ pub fn chase_demos(
     Ok(out)
 }
 
-/// The run's SMAC environment as a [`SmacEnv`] (the teachers need the battle): its map,
-/// opponent, enemy-id columns and view.
+/// The run's SMAC environment as a [`SmacEnv`] (the teacher reads the SMAX world): its
+/// map, enemy-id columns and view.
 pub fn smac_env(cfg: &TrainConfig) -> Result<SmacEnv, EnvError> {
     let scenario = cfg
         .env
@@ -301,7 +286,7 @@ pub fn smac_demos(
     let mut rows = vec![0.0f32; n * r * d];
     let mut bits = vec![0u64; n * r];
     let (mut labels, mut acts, mut rew) = (vec![0usize; n], vec![0usize; n], vec![0.0f32; n]);
-    let mut avail = Vec::new();
+    let mut avail = vec![false; n * spec.n_actions];
     let mut out = Demos {
         r,
         d,
@@ -311,10 +296,11 @@ pub fn smac_demos(
         env.reset(reset_seed(seed ^ 0xBC, 0, ep as u64));
         while !env.is_done() {
             env.entity_obs(&mut rows, &mut bits)?;
-            teacher.act(env.battle(), &mut labels);
+            teacher.act(&env, &mut labels);
+            env.avail_actions(&mut avail)?;
             for i in 0..n {
                 acts[i] = labels[i];
-                if !env.battle().units()[i].alive {
+                if !env.world().state().alive[i] {
                     continue;
                 }
                 out.rows
@@ -324,12 +310,10 @@ pub fn smac_demos(
                 }
                 out.labels.push(labels[i]);
                 if rng.next_f64() < noise {
-                    avail.clear();
-                    avail.extend(
-                        (0..spec.n_actions).filter(|&a| env.battle().action_available(i, a)),
-                    );
-                    if !avail.is_empty() {
-                        acts[i] = avail[(rng.next_u64() % avail.len() as u64) as usize];
+                    let row = &avail[i * spec.n_actions..(i + 1) * spec.n_actions];
+                    let ok: Vec<usize> = (0..spec.n_actions).filter(|&a| row[a]).collect();
+                    if !ok.is_empty() {
+                        acts[i] = ok[(rng.next_u64() % ok.len() as u64) as usize];
                     }
                 }
             }
@@ -349,13 +333,12 @@ fn demos(
 ) -> Result<Demos, EnvError> {
     match bc.teacher.as_str() {
         "chase" => chase_demos(cfg, episodes, noise, seed),
-        "scripted" => smac_demos(cfg, episodes, noise, seed, &mut SmacScripted),
         _ => smac_demos(
             cfg,
             episodes,
             noise,
             seed,
-            &mut Planner::new(bc.planner_candidates, true, seed ^ 0x9E37_79B9),
+            &mut HeuristicPolicy::new(seed ^ 0x9E37_79B9),
         ),
     }
 }

@@ -272,9 +272,6 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalReport) {
     );
     println!("{:<28} {}", "agents", opt(ov.agents.map(|v| v.to_string())));
     println!("{:<28} {}", "fov", opt(ov.fov.map(|v| v.to_string())));
-    if let Some(o) = ov.smac_opponent {
-        println!("{:<28} {}", "smac opponent", o.name());
-    }
     if let Some(h) = ov.handicap {
         println!("{:<28} {h} (not the real task)", "handicap");
     }
@@ -368,9 +365,6 @@ fn eval_name(ov: &EvalOverrides, episodes: usize, seed: u64) -> String {
     }
     if let Some(v) = ov.fov {
         s.push_str(&format!("-fov{v}"));
-    }
-    if let Some(v) = ov.smac_opponent {
-        s.push_str(&format!("-vs-{}", v.name()));
     }
     if let Some(v) = ov.handicap {
         s.push_str(&format!("-handicap{v}"));

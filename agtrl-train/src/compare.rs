@@ -7,10 +7,10 @@
 //! `--episodes 1000 --seed 0` the scripted rows are exactly the README's
 //! `scripted_scores` numbers (chase-nearest 0.778 on tag).
 //!
-//! SMAC runs ([`compare_smac`]) play agtrl-env's win-rate protocol instead: battle k reset
-//! with `seed0 + k` (`--seed 1000 --episodes 200` is its table), the trained policy next
-//! to scripted focus fire, retreat, random and stop, against the run's opponent or
-//! `--smac-opponent`.
+//! SMAC runs ([`compare_smac`]) play agtrl-env's win-rate protocol instead
+//! (`agtrl_env::smac::evaluate`): battle k reset with `seed0 + k`, the trained policy next
+//! to SMAX's heuristic playing our side and a random policy, all against SMAX's heuristic
+//! enemy.
 
 use agtrl_env::mpe::{MpeEnv, SpreadConfig, TagConfig};
 use agtrl_env::policy::{Scores, ScriptedKind, ScriptedPolicy, evaluate};
@@ -295,15 +295,13 @@ pub struct SmacRow {
     pub mean_return: f64,
 }
 
-/// A SMAC run's trained policy next to the scripted references on the *same* battles:
-/// battle k reset with seed `seed0 + k` (agtrl-env's `smac::evaluate` protocol and its
-/// win-rate table with `seed0` = 1000), all against one built-in opponent.
+/// A SMAC run's trained policy next to the reference policies on the *same* battles:
+/// battle k reset with seed `seed0 + k` (agtrl-env's `smac::evaluate` protocol), all
+/// against SMAX's heuristic enemy.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SmacComparison {
     /// Environment (`smac:<scenario>`).
     pub env: String,
-    /// The built-in opponent every row played.
-    pub opponent: agtrl_env::smac::OpponentAi,
     /// The curriculum handicap every row played at (`None`: the real map).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub handicap: Option<f32>,
@@ -311,20 +309,18 @@ pub struct SmacComparison {
     pub episodes: usize,
     /// First reset seed.
     pub seed0: u64,
-    /// Rows: trained, scripted focus fire, retreat, random (seed 7), stop.
+    /// Rows: trained, heuristic (SMAX's, seed 1), random (seed 7).
     pub rows: Vec<SmacRow>,
 }
 
-/// What a SMAC comparison plays against: `None`s keep the run's opponent and the real map.
+/// What a SMAC comparison plays: `None` keeps the real map.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SmacSetup {
-    /// The built-in opponent (default: the run's own).
-    pub opponent: Option<agtrl_env::smac::OpponentAi>,
     /// A curriculum handicap level instead of the real map (diagnostics).
     pub handicap: Option<f32>,
 }
 
-/// Runs the SMAC comparison against `setup`'s opponent and handicap.
+/// Runs the SMAC comparison at `setup`'s handicap.
 pub fn compare_smac(
     policy: &Policy,
     cfg: &TrainConfig,
@@ -333,11 +329,7 @@ pub fn compare_smac(
     setup: SmacSetup,
     device: &Device,
 ) -> Result<SmacComparison, EnvError> {
-    use agtrl_env::smac::{
-        Battle, RandomPolicy, RetreatPolicy, Scenario, ScriptedPolicy as SmacScripted, SmacConfig,
-        SmacPolicy, StopPolicy, evaluate_battle,
-    };
-    let opponent = setup.opponent.or(cfg.smac_opponent).unwrap_or_default();
+    use agtrl_env::smac::{HeuristicPolicy, RandomPolicy, SmacPolicy, evaluate};
     let scenario = cfg
         .env
         .strip_prefix("smac:")
@@ -345,9 +337,7 @@ pub fn compare_smac(
             name: "env",
             reason: format!("a SMAC comparison needs smac:<scenario>, not {}", cfg.env),
         })?;
-    let sc = Scenario::by_name(scenario)?;
     let ov = EvalOverrides {
-        smac_opponent: Some(opponent),
         handicap: setup.handicap,
         ..EvalOverrides::default()
     };
@@ -366,20 +356,14 @@ pub fn compare_smac(
         win_rate: t.success,
         mean_return: t.mean_return,
     }];
-    let config = SmacConfig {
-        opponent,
-        ..SmacConfig::default()
-    };
-    let refs: [(&str, Box<dyn SmacPolicy>); 4] = [
-        ("scripted focus fire", Box::new(SmacScripted)),
-        ("retreat", Box::new(RetreatPolicy::default())),
+    let refs: [(&str, Box<dyn SmacPolicy>); 2] = [
+        ("heuristic", Box::new(HeuristicPolicy::new(1))),
         ("random", Box::new(RandomPolicy::new(7))),
-        ("stop", Box::new(StopPolicy)),
     ];
-    let mut battle = Battle::new(sc, config, seed0)?;
-    battle.set_enemy_health(setup.handicap.unwrap_or(1.0))?;
+    let mut env = agtrl_env::make_smac_env(scenario, &crate::inference::env_options(cfg, &ov))?;
+    env.set_handicap(setup.handicap.unwrap_or(1.0))?;
     for (name, mut p) in refs {
-        let s = evaluate_battle(&mut battle, p.as_mut(), episodes, seed0)?;
+        let s = evaluate(&mut env, p.as_mut(), episodes, seed0)?;
         rows.push(SmacRow {
             policy: name.into(),
             wins: s.wins,
@@ -389,7 +373,6 @@ pub fn compare_smac(
     }
     Ok(SmacComparison {
         env: cfg.env.clone(),
-        opponent,
         handicap: setup.handicap,
         episodes,
         seed0,
@@ -401,11 +384,10 @@ impl std::fmt::Display for SmacComparison {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "{} battles per row, reset seeds {}..{}, opponent {}{}, greedy trained policy",
+            "{} battles per row, reset seeds {}..{}, SMAX heuristic enemy{}, greedy trained policy",
             self.episodes,
             self.seed0,
             self.seed0 + self.episodes as u64 - 1,
-            self.opponent.name(),
             match self.handicap {
                 Some(h) => format!(
                     ", handicap {h} (enemies start with that health share; not the real map)"
@@ -427,8 +409,8 @@ impl std::fmt::Display for SmacComparison {
 }
 
 /// `agtrl compare-scripted`: loads a run's final model, runs [`compare`] (SMAC:
-/// [`compare_smac`], against `opponent` or the run's own), prints the table and writes it
-/// as JSON (default `RUN/compare-scripted-ep<E>-s<S>[-vs-<opponent>].json`).
+/// [`compare_smac`]), prints the table and writes it as JSON (default
+/// `RUN/compare-scripted-ep<E>-s<S>[-handicap<H>].json`).
 pub fn run(
     run_dir: &std::path::Path,
     episodes: usize,
@@ -445,10 +427,7 @@ pub fn run(
         return run_smac(run_dir, &cfg, episodes, seed0, smac, json);
     }
     if smac != SmacSetup::default() {
-        anyhow::bail!(
-            "--smac-opponent and --handicap need a SMAC run, not {}",
-            cfg.env
-        );
+        anyhow::bail!("--handicap needs a SMAC run, not {}", cfg.env);
     }
     let env = mpe_env(&cfg).context("cannot build the evaluation environment")?;
     let rows = if cfg.has(Ablation::NoGraph) {
@@ -486,9 +465,7 @@ fn run_smac(
     let policy = crate::cli::load_run_policy(run_dir, &envs.dims, &device)?;
     let c = compare_smac(&policy, cfg, episodes, seed0, setup, &device)?;
     print!("{c}");
-    let mut suffix = setup
-        .opponent
-        .map_or(String::new(), |o| format!("-vs-{}", o.name()));
+    let mut suffix = String::new();
     if let Some(h) = setup.handicap {
         suffix.push_str(&format!("-handicap{h}"));
     }

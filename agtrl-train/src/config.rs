@@ -213,11 +213,6 @@ pub struct TrainConfig {
     /// so the policy can tell which attack action hits which enemy row; off by default.
     #[serde(default)]
     pub smac_enemy_ids: bool,
-    /// SMAC: the built-in opponent the run trains against (`None` = the simulator's
-    /// default, focus fire; `agtrl_env::smac::OpponentAi`). `agtrl eval --smac-opponent`
-    /// evaluates against another one.
-    #[serde(default)]
-    pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
     /// Curriculum: train on an easier version of the task first (`None` = off); see
     /// [`Handicap`].
     #[serde(default)]
@@ -306,7 +301,6 @@ impl TrainConfig {
             tag_shaping: Self::default_tag_shaping(env),
             warm_start: None,
             smac_enemy_ids: false,
-            smac_opponent: None,
             handicap: None,
         }
     }

@@ -31,9 +31,6 @@ pub struct EvalOverrides {
     pub agents: Option<usize>,
     /// Field of view in degrees.
     pub fov: Option<f32>,
-    /// SMAC: the built-in opponent (default: the one the run trained against).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub smac_opponent: Option<agtrl_env::smac::OpponentAi>,
     /// A curriculum level to evaluate at instead of the real task (diagnostics:
     /// [`agtrl_env::MultiAgentEnv::set_handicap`]; SMAC: the enemies' start health).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -58,7 +55,6 @@ pub fn env_options(cfg: &TrainConfig, ov: &EvalOverrides) -> EnvOptions {
         n_agents: ov.agents.or(cfg.agents),
         tag_shaping: cfg.tag_shaping,
         smac_enemy_ids: cfg.smac_enemy_ids.then_some(true),
-        smac_opponent: ov.smac_opponent.or(cfg.smac_opponent),
         ..EnvOptions::default()
     }
 }

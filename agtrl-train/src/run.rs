@@ -292,7 +292,20 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<MetricsRow>, RunError> {
 pub fn load_config(dir: &Path) -> Result<TrainConfig, RunError> {
     let path = dir.join(files::CONFIG);
     let text = fs::read_to_string(&path).map_err(io(&path))?;
-    serde_json::from_str(&text).map_err(|e| RunError::Config {
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| RunError::Config {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    if value.get("smac_opponent").is_some() {
+        return Err(RunError::Config {
+            path,
+            reason: "`smac_opponent` belongs to agtrl's former SMAC simulator; smac:<map> now \
+                     plays SMAX's rules against its heuristic enemy, so this run cannot be \
+                     evaluated or resumed (train it again)"
+                .into(),
+        });
+    }
+    serde_json::from_value(value).map_err(|e| RunError::Config {
         path,
         reason: e.to_string(),
     })

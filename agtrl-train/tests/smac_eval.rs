@@ -1,11 +1,11 @@
-//! SMAC runs end to end, and `agtrl eval --episode-seeds START`: episode k reset with seed
-//! START + k, the protocol of agtrl-env's scripted win rates (`smac_winrates`, seeds
-//! 1000..1200), so a trained policy plays exactly the scripted policies' battles.
+//! SMAC runs (SMAX rules, heuristic enemy) end to end, and `agtrl eval --episode-seeds
+//! START`: episode k reset with seed START + k, the protocol of agtrl-env's
+//! `smac::evaluate`, so a trained policy plays exactly the reference policies' battles.
 
 use std::path::PathBuf;
 use std::process::Output;
 
-use agtrl_env::smac::{Battle, SmacConfig, SmacEnv};
+use agtrl_env::smac::{HeuristicPolicy, SmacEnv, SmacPolicy};
 use agtrl_env::{MultiAgentEnv, StepStatus};
 use agtrl_train::inference::EpisodeSeeds;
 
@@ -66,27 +66,35 @@ fn consecutive_seeds_are_start_plus_k_and_derived_ones_are_unchanged() {
     assert_ne!(d.seed(0, 0), d.seed(0, 1));
 }
 
-/// The environment `agtrl` builds, reset with START + k, is the battle the scripted
+/// The environment `agtrl` builds, reset with START + k, is the battle the reference
 /// evaluator (`agtrl_env::smac::evaluate`) plays as episode k.
 #[test]
-fn smac_env_reset_with_the_protocol_seed_is_the_scripted_battle() {
-    let mut env = SmacEnv::new("5m_vs_6m", SmacConfig::default()).unwrap();
-    let mut scripted = Battle::by_name("5m_vs_6m", SmacConfig::default(), 0).unwrap();
+fn smac_env_reset_with_the_protocol_seed_is_the_reference_battle() {
+    let cfg = agtrl_train::config::TrainConfig::new("smac:5m_vs_6m", 100, 1);
+    let mut env = agtrl_train::bc::smac_env(&cfg).unwrap();
+    let mut reference = SmacEnv::new("5m_vs_6m").unwrap();
     for k in [0u64, 1, 57, 199] {
         let seed = EpisodeSeeds::Consecutive(1000).seed(0, k);
         env.reset(seed);
-        scripted.reset(1000 + k);
-        assert_eq!(env.battle().units(), scripted.units(), "episode {k}");
+        reference.reset(1000 + k);
+        assert_eq!(
+            env.world().state(),
+            reference.world().state(),
+            "episode {k}"
+        );
         // Same actions ⇒ same trajectory (the stop action is always available).
-        let stop = vec![1usize; scripted.n_allies()];
-        let mut rewards = vec![0.0; scripted.n_allies()];
+        let stop = vec![4usize; 5];
+        let (mut ra, mut rb) = (vec![0.0; 5], vec![0.0; 5]);
         for _ in 0..5 {
-            let st: StepStatus = env.step_into(&stop, &mut rewards).unwrap();
-            let s = scripted.step(&stop).unwrap();
-            assert_eq!(rewards[0], s.reward);
-            assert_eq!(st.terminated, s.terminated);
+            let a: StepStatus = env.step_into(&stop, &mut ra).unwrap();
+            let b = reference.step_into(&stop, &mut rb).unwrap();
+            assert_eq!((ra.clone(), a), (rb.clone(), b));
         }
-        assert_eq!(env.battle().units(), scripted.units(), "episode {k}");
+        assert_eq!(
+            env.world().state(),
+            reference.world().state(),
+            "episode {k}"
+        );
     }
 }
 
@@ -117,8 +125,8 @@ fn eval_with_episode_seeds_is_deterministic_and_named_after_them() {
     assert_eq!(a, b, "same episode seeds, same evaluation");
     let r = a["mean_return"].as_f64().unwrap();
     assert!(
-        (0.0..=20.0).contains(&r),
-        "SMAC returns are in [0, 20], got {r}"
+        (0.0..=2.0 + 1e-4).contains(&r),
+        "SMAX returns are in [0, 2], got {r}"
     );
     // Without --json the file name records the protocol.
     ok(&agtrl(&[
@@ -168,10 +176,10 @@ fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
     let cfg: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
     assert_eq!(cfg["smac_enemy_ids"], true);
-    // The policy reads 20 features + 6 enemy ids + 2 role flags per row.
+    // The policy reads 16 features + 6 enemy ids + 2 role flags per row.
     let (pcfg, _) =
         agtrl_train::store::load_policy(&out.join("model.safetensors"), 11).expect("model");
-    assert_eq!(pcfg.feat_dim, 28);
+    assert_eq!(pcfg.feat_dim, 24);
     ok(&agtrl(&[
         "eval",
         "--run",
@@ -181,7 +189,7 @@ fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
         "--episode-seeds",
         "1000",
     ]));
-    // Without the ids the environment gives 22 columns: a clear error, not a panic.
+    // Without the ids the environment gives 18 columns: a clear error, not a panic.
     let mut cfg_off = cfg.clone();
     cfg_off["smac_enemy_ids"] = serde_json::Value::Bool(false);
     std::fs::write(out.join("config.json"), cfg_off.to_string()).unwrap();
@@ -218,87 +226,51 @@ fn smac_enemy_ids_train_into_the_config_and_eval_rebuilds_them() {
     let _ = std::fs::remove_dir_all(&bad);
 }
 
-/// `--smac-opponent`: training records it in config.json, evaluation plays against it by
-/// default and `agtrl eval --smac-opponent` against another one (its own file name); an
-/// unknown name and a non-SMAC environment are refused.
+/// The flags and settings of agtrl's former SMAC simulator are errors that say why:
+/// `--smac-opponent` (train, eval, compare-scripted), the `scripted` / `planner` teachers
+/// and `--bc-planner-candidates`, and a run config that names an opponent.
 #[test]
-fn smac_opponent_trains_into_the_config_and_eval_can_override_it() {
-    let out = tmp("opponent");
+fn removed_smac_options_are_errors() {
+    let out = tmp("removed");
     let o = out.to_str().unwrap();
-    ok(&train_tiny(
-        "smac:5m_vs_6m",
-        o,
-        "4",
-        &["--smac-opponent", "nearest"],
-    ));
-    let cfg = agtrl_train::run::load_config(&out).unwrap();
-    assert_eq!(
-        cfg.smac_opponent,
-        Some(agtrl_env::smac::OpponentAi::Nearest)
-    );
-    let eval = |extra: &[&str]| {
-        let mut args = vec![
-            "eval",
-            "--run",
-            o,
-            "--episodes",
-            "4",
-            "--episode-seeds",
-            "1000",
-        ];
-        args.extend_from_slice(extra);
-        let r = agtrl(&args);
-        ok(&r);
-        String::from_utf8_lossy(&r.stdout).into_owned()
+    let fails = |o: Output, why: &str| {
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(why), "{err}");
     };
-    eval(&[]);
-    let printed = eval(&["--smac-opponent", "focus-fire"]);
-    assert!(
-        printed.contains("smac opponent") && printed.contains("focus-fire"),
-        "{printed}"
-    );
-    let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(out.join(name)).unwrap()).unwrap()
-    };
-    let own = read("eval-ep4-seeds1000.json");
-    let other = read("eval-ep4-seeds1000-vs-focus-fire.json");
-    assert!(own["overrides"].get("smac_opponent").is_none());
-    assert_eq!(other["overrides"]["smac_opponent"], "focus-fire");
-    // A config written before the option existed still loads (the default opponent).
+    for extra in [
+        &["--smac-opponent", "nearest"][..],
+        &["--warm-start", "planner"][..],
+        &["--warm-start", "scripted"][..],
+        &["--warm-start", "heuristic", "--bc-planner-candidates", "2"][..],
+    ] {
+        fails(train_tiny("smac:5m_vs_6m", o, "4", extra), "was removed");
+        assert!(!out.join("config.json").exists(), "{extra:?} wrote a run");
+    }
+    ok(&train_tiny("smac:5m_vs_6m", o, "4", &[]));
+    for cmd in ["eval", "compare-scripted"] {
+        fails(
+            agtrl(&[
+                cmd,
+                "--run",
+                o,
+                "--episodes",
+                "2",
+                "--smac-opponent",
+                "nearest",
+            ]),
+            "was removed",
+        );
+    }
     let mut old: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
-    old.as_object_mut().unwrap().remove("smac_opponent");
+    old["smac_opponent"] = "focus-fire".into();
     std::fs::write(out.join("config.json"), old.to_string()).unwrap();
-    assert_eq!(
-        agtrl_train::run::load_config(&out).unwrap().smac_opponent,
-        None
+    fails(
+        agtrl(&["eval", "--run", o, "--episodes", "2"]),
+        "former SMAC simulator",
     );
-    // Bad input: an unknown opponent, and an opponent for a non-SMAC environment.
-    let e = agtrl(&[
-        "eval",
-        "--run",
-        o,
-        "--episodes",
-        "2",
-        "--smac-opponent",
-        "sticky",
-    ]);
-    assert!(!e.status.success());
-    let err = String::from_utf8_lossy(&e.stderr);
-    assert!(err.contains("focus-fire, nearest"), "{err}");
-    let bad = tmp("opponent-spread");
-    let e = train_tiny(
-        "spread",
-        bad.to_str().unwrap(),
-        "1",
-        &["--smac-opponent", "nearest"],
-    );
-    assert!(!e.status.success());
-    let err = String::from_utf8_lossy(&e.stderr);
-    assert!(err.contains("smac_opponent"), "{err}");
-    assert!(!bad.join("config.json").exists());
     let _ = std::fs::remove_dir_all(&out);
-    let _ = std::fs::remove_dir_all(&bad);
 }
 
 /// The curriculum schedule: linear from `start` to 1 at `until` × steps, then 1.
@@ -377,30 +349,18 @@ fn handicap_trains_into_the_config_and_bad_use_is_refused_early() {
 }
 
 /// `agtrl compare-scripted` on a SMAC run: the trained row is `agtrl eval --episode-seeds`
-/// on the same battles, the scripted rows are agtrl-env's `smac::evaluate` (the win-rate
-/// table's protocol), all against the run's opponent or `--smac-opponent`.
+/// on the same battles, the reference rows are agtrl-env's `smac::evaluate` (SMAX's
+/// heuristic as our side, seed 1; random, seed 7), at the real map or `--handicap`.
 #[test]
 fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
-    use agtrl_env::smac::{
-        Battle, OpponentAi, Scenario, ScriptedPolicy, SmacConfig, evaluate_battle,
-    };
+    use agtrl_env::smac::{RandomPolicy, evaluate};
     let out = tmp("compare");
     let o = out.to_str().unwrap();
     ok(&train_tiny("smac:5m_vs_6m", o, "5", &[]));
     let read = |p: &std::path::Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };
-    let sc = Scenario::by_name("5m_vs_6m").unwrap();
-    for (case, opp, level, extra) in [
-        (0, OpponentAi::FocusFire, 1.0, &[][..]),
-        (
-            1,
-            OpponentAi::Nearest,
-            1.0,
-            &["--smac-opponent", "nearest"][..],
-        ),
-        (2, OpponentAi::FocusFire, 0.6, &["--handicap", "0.6"][..]),
-    ] {
+    for (case, level, extra) in [(0, 1.0, &[][..]), (1, 0.6, &["--handicap", "0.6"][..])] {
         // Both commands on battles 1000..1005, with `extra`, JSON to `name`.
         let run = |cmd: &str, seeds: &str, name: String| {
             let json = out.join(name);
@@ -411,36 +371,21 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
             read(&json)
         };
         let c = run("compare-scripted", "--seed", format!("cmp-{case}.json"));
-        assert_eq!(c["opponent"], opp.name());
         let rows = c["rows"].as_array().unwrap();
         let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
-        assert_eq!(
-            names,
-            [
-                "trained",
-                "scripted focus fire",
-                "retreat",
-                "random",
-                "stop"
-            ]
-        );
-        let cfg = SmacConfig {
-            opponent: opp,
-            ..SmacConfig::default()
-        };
-        let mut battle = Battle::new(sc, cfg, 0).unwrap();
-        battle.set_enemy_health(level).unwrap();
-        let s = evaluate_battle(&mut battle, &mut ScriptedPolicy, 6, 1000).unwrap();
+        assert_eq!(names, ["trained", "heuristic", "random"]);
+        let mut env = SmacEnv::new("5m_vs_6m").unwrap();
+        env.set_handicap(level).unwrap();
+        let h = evaluate(&mut env, &mut HeuristicPolicy::new(1), 6, 1000).unwrap();
+        let r = evaluate(&mut env, &mut RandomPolicy::new(7), 6, 1000).unwrap();
         if level < 1.0 {
             assert_eq!(c["handicap"], 0.6);
-            assert!(
-                s.wins > 0,
-                "the handicap is applied to the scripted rows: {s:?}"
-            );
         }
-        assert_eq!(rows[1]["wins"], s.wins);
-        assert!((rows[1]["mean_return"].as_f64().unwrap() - s.mean_return).abs() < 1e-9);
-        // The trained row is `agtrl eval` on the same battles against the same opponent.
+        for (row, s) in [(&rows[1], h), (&rows[2], r)] {
+            assert_eq!(row["wins"], s.wins);
+            assert!((row["mean_return"].as_f64().unwrap() - s.mean_return).abs() < 1e-9);
+        }
+        // The trained row is `agtrl eval` on the same battles.
         let e = run("eval", "--episode-seeds", format!("ev-{case}.json"));
         assert_eq!(rows[0]["mean_return"], e["mean_return"]);
         assert_eq!(rows[0]["win_rate"], e["success"]);
@@ -452,9 +397,8 @@ fn compare_scripted_on_smac_plays_the_win_rate_protocol() {
 /// with the teacher's action on the battle, rows as the environment gives them.
 #[test]
 fn smac_demos_record_living_agents_with_the_teachers_actions() {
-    use agtrl_env::smac::{ScriptedPolicy, SmacPolicy};
     let cfg = agtrl_train::config::TrainConfig::new("smac:5m_vs_6m", 100, 1);
-    let d = agtrl_train::bc::smac_demos(&cfg, 3, 0.0, 9, &mut ScriptedPolicy).unwrap();
+    let d = agtrl_train::bc::smac_demos(&cfg, 3, 0.0, 9, &mut HeuristicPolicy::new(2)).unwrap();
     let env = agtrl_train::bc::smac_env(&cfg).unwrap();
     let (r, f) = (env.spec().max_rows, env.spec().feat_dim);
     assert_eq!((d.r, d.d), (r, f));
@@ -470,12 +414,13 @@ fn smac_demos_record_living_agents_with_the_teachers_actions() {
     let mut want = Vec::new();
     let mut acts = vec![0; 5];
     let mut rew = vec![0.0; 5];
+    let mut teacher = HeuristicPolicy::new(2);
     for ep in 0..3 {
         env.reset(agtrl_train::training::reset_seed(9 ^ 0xBC, 0, ep));
         while !env.is_done() {
-            ScriptedPolicy.act(env.battle(), &mut acts);
+            teacher.act(&env, &mut acts);
             for (i, &a) in acts.iter().enumerate() {
-                if env.battle().units()[i].alive {
+                if env.world().state().alive[i] {
                     want.push(a);
                 }
             }
@@ -483,10 +428,10 @@ fn smac_demos_record_living_agents_with_the_teachers_actions() {
         }
     }
     assert_eq!(d.labels, want);
-    assert!(d.labels.iter().any(|&a| a >= 6), "the teacher attacks");
+    assert!(d.labels.iter().any(|&a| a >= 5), "the teacher attacks");
 }
 
-/// `--warm-start scripted|planner` on SMAC: the student agrees with its teacher more after
+/// `--warm-start heuristic` on SMAC: the student agrees with its teacher more after
 /// cloning than before, the report is written, and a teacher for another environment is
 /// refused before anything is written.
 #[test]
@@ -499,7 +444,7 @@ fn smac_warm_start_clones_the_teacher_and_wrong_pairs_are_refused() {
         "6",
         &[
             "--warm-start",
-            "scripted",
+            "heuristic",
             "--bc-episodes",
             "30",
             "--bc-epochs",
@@ -517,27 +462,8 @@ fn smac_warm_start_clones_the_teacher_and_wrong_pairs_are_refused() {
     eprintln!("held-out agreement {before} -> {after}");
     assert!(after > before + 0.2, "cloning helped: {before} -> {after}");
     let _ = std::fs::remove_dir_all(&out);
-    // The planner teacher runs end to end (tiny search).
-    ok(&train_tiny(
-        "smac:5m_vs_6m",
-        o,
-        "6",
-        &[
-            "--warm-start",
-            "planner",
-            "--bc-planner-candidates",
-            "2",
-            "--bc-episodes",
-            "3",
-            "--bc-epochs",
-            "1",
-        ],
-    ));
-    let cfg = agtrl_train::run::load_config(&out).unwrap();
-    assert_eq!(cfg.warm_start.unwrap().planner_candidates, 2);
-    let _ = std::fs::remove_dir_all(&out);
     for (env, teacher, why) in [
-        ("tag", "planner", "needs --env smac:<scenario>"),
+        ("tag", "heuristic", "needs --env smac:<scenario>"),
         ("smac:5m_vs_6m", "chase", "needs --env tag"),
     ] {
         let bad = tmp(&format!("warm-bad-{teacher}"));

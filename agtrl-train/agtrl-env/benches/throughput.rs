@@ -9,6 +9,13 @@
 //! `benches/mpe2_rate.py` measures mpe2's own rate on Spread N=3 with the Python in `$MPE2_PYTHON`, else `/tmp/agtrl-mpe2-venv`
 //! (created with `pip install mpe2` if missing); if that fails the column is skipped with
 //! a loud message.
+//!
+//! A second table gives SMAX environment steps per second (`smac:5m_vs_6m` and
+//! `smac:27m_vs_30m`, heuristic enemy, random available ally actions, one env on one
+//! core, with and without the entity view) beside JaxMARL's `HeuristicEnemySMAX` on CPU
+//! (`benches/smax_rate.py`: jit + vmap over 256 envs, random actions) run with the Python
+//! in `$JAXMARL_PYTHON` (default `python3`) when it can import jaxmarl; otherwise that
+//! column says `skipped`.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -177,6 +184,42 @@ fn mpe2_rate(seconds: f64) -> Result<f64, String> {
         .ok_or_else(|| format!("unexpected output: {text}"))
 }
 
+/// JaxMARL SMAX env steps/s on CPU for `map`, or why it was skipped.
+fn jaxmarl_rate(map: &str, seconds: f64) -> Result<f64, String> {
+    let python = std::env::var("JAXMARL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/smax_rate.py");
+    let probe = Command::new(&python)
+        .args(["-c", "import jaxmarl"])
+        .output()
+        .map_err(|e| format!("{python}: {e}"))?;
+    if !probe.status.success() {
+        return Err(format!("{python} cannot import jaxmarl"));
+    }
+    let out = Command::new(&python)
+        .arg(&script)
+        .args([
+            "--map",
+            map,
+            "--envs",
+            "256",
+            "--seconds",
+            &seconds.to_string(),
+        ])
+        .env("JAX_PLATFORMS", "cpu")
+        .output()
+        .map_err(|e| format!("{python}: {e}"))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.split_whitespace()
+        .find_map(|w| w.strip_prefix("env_steps_per_s="))
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| {
+            format!(
+                "unexpected output: {text} {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        })
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let budget = Duration::from_millis(if quick { 300 } else { 1500 });
@@ -233,5 +276,38 @@ fn main() {
     match mpe2 {
         Some(m) => println!("| mpe2 Spread N=3 (python, 1 core) | {m:.3e} | - | - | - | - | 1× |"),
         None => println!("| mpe2 Spread N=3 | SKIPPED (see stderr) | | | | | |"),
+    }
+    // SMAX: env steps/s per core beside JaxMARL on CPU.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!();
+    println!(
+        "SMAX env steps/s: agtrl one env on 1 core; jaxmarl HeuristicEnemySMAX jit + vmap 256 envs on all {cores} cores (per core = / {cores})"
+    );
+    println!();
+    println!(
+        "| map | agtrl 1 core | agtrl 1 core +entity | jaxmarl all cores | jaxmarl per core | agtrl +entity / jaxmarl per core |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for map in ["5m_vs_6m", "27m_vs_30m"] {
+        let name = format!("smac:{map}");
+        let n = make_env(&name, &EnvOptions::default())
+            .expect("env")
+            .spec()
+            .n_agents as f64;
+        let plain = single(&name, &EnvOptions::default(), false, budget) / n;
+        let ent = single(&name, &EnvOptions::default(), true, budget) / n;
+        match jaxmarl_rate(map, if quick { 2.0 } else { 5.0 }) {
+            Ok(j) => {
+                let per_core = j / cores as f64;
+                println!(
+                    "| {map} | {plain:.3e} | {ent:.3e} | {j:.3e} | {per_core:.3e} | {:.0}× |",
+                    ent / per_core
+                );
+            }
+            Err(e) => {
+                eprintln!("jaxmarl column skipped: {e}");
+                println!("| {map} | {plain:.3e} | {ent:.3e} | skipped | skipped | - |");
+            }
+        }
     }
 }

@@ -47,9 +47,9 @@ enum Cmd {
         /// First reset seed (SMAC's win-rate table uses 1000).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// SMAC: play every row against this built-in opponent (default: the run's).
-        #[arg(long, value_parser = parse_opponent)]
-        smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+        /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+        #[arg(long, hide = true)]
+        smac_opponent: Option<String>,
         /// SMAC diagnostics: every row at this curriculum handicap (enemy start-health
         /// fraction in (0, 1]) instead of the real map.
         #[arg(long, value_name = "LEVEL")]
@@ -180,9 +180,9 @@ struct TrainArgs {
     /// attack action hits which enemy it sees (off by default).
     #[arg(long)]
     smac_enemy_ids: bool,
-    /// SMAC: the built-in opponent to train against (default: focus-fire).
-    #[arg(long, value_parser = parse_opponent)]
-    smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+    #[arg(long, hide = true)]
+    smac_opponent: Option<String>,
     /// Curriculum: start training with this handicap level in (0, 1] (SMAC: the enemies'
     /// start-health fraction), rising linearly to 1 (the real task).
     #[arg(long, value_name = "START")]
@@ -191,11 +191,11 @@ struct TrainArgs {
     #[arg(long, value_name = "F", requires = "handicap")]
     handicap_until: Option<f64>,
     /// Warm start the actor by behaviour cloning a teacher before PPO (tag: chase; SMAC:
-    /// scripted focus fire or the blind look-ahead planner).
-    #[arg(long, value_parser = ["chase", "scripted", "planner"])]
+    /// SMAX's heuristic playing our side).
+    #[arg(long, value_parser = ["chase", "heuristic", "scripted", "planner"])]
     warm_start: Option<String>,
-    /// Warm start with `planner`: perturbed joint actions tried (and played out) per step.
-    #[arg(long)]
+    /// Removed with the planner teacher (the flag is an error).
+    #[arg(long, hide = true)]
     bc_planner_candidates: Option<usize>,
     /// Warm start: demonstration episodes.
     #[arg(long)]
@@ -248,9 +248,9 @@ struct EvalArgs {
     /// Field of view in degrees.
     #[arg(long)]
     fov: Option<f32>,
-    /// SMAC: evaluate against this built-in opponent (default: the run's).
-    #[arg(long, value_parser = parse_opponent)]
-    smac_opponent: Option<agtrl_env::smac::OpponentAi>,
+    /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+    #[arg(long, hide = true)]
+    smac_opponent: Option<String>,
     /// Diagnostics: evaluate at this curriculum handicap level in (0, 1] instead of the
     /// real task (SMAC: the enemies' start-health fraction).
     #[arg(long, value_name = "LEVEL")]
@@ -259,7 +259,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Reset episode k with seed START + k instead of a seed derived from --seed (the
-    /// scripted SMAC win rates use 1000: agtrl-env `smac_winrates`).
+    /// SMAC reference rows of `compare-scripted --seed 1000` use 1000).
     #[arg(long, value_name = "START")]
     episode_seeds: Option<u64>,
     /// JSON output (default: RUN/eval-<settings>.json).
@@ -267,8 +267,13 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
-fn parse_opponent(s: &str) -> Result<agtrl_env::smac::OpponentAi, String> {
-    s.parse().map_err(|e: agtrl_env::EnvError| e.to_string())
+/// The error for a flag that belonged to agtrl's former SMAC simulator.
+fn removed_smac_flag(flag: &str) -> ExitCode {
+    eprintln!(
+        "error: {flag} was removed: smac:<map> runs SMAX's rules against SMAX's heuristic \
+         enemy (see agtrl-env's SMAC.md)"
+    );
+    ExitCode::FAILURE
 }
 
 fn parse_ablation(s: &str) -> Result<agtrl_train::config::Ablation, String> {
@@ -361,7 +366,17 @@ fn main() -> ExitCode {
                 cfg.tag_shaping = Some(v);
             }
             cfg.smac_enemy_ids = a.smac_enemy_ids;
-            cfg.smac_opponent = a.smac_opponent;
+            if a.smac_opponent.is_some() {
+                return removed_smac_flag("--smac-opponent");
+            }
+            if a.bc_planner_candidates.is_some() {
+                return removed_smac_flag("--bc-planner-candidates");
+            }
+            if let Some(t @ ("scripted" | "planner")) = a.warm_start.as_deref() {
+                return removed_smac_flag(&format!(
+                    "--warm-start {t} (use --warm-start heuristic)"
+                ));
+            }
             cfg.handicap = a.handicap.map(|start| agtrl_train::config::Handicap {
                 start,
                 until: a.handicap_until.unwrap_or(0.5),
@@ -375,10 +390,8 @@ fn main() -> ExitCode {
                 bc.epochs = a.bc_epochs.unwrap_or(bc.epochs);
                 bc.noise = a.bc_noise.unwrap_or(bc.noise);
                 bc.lr = a.bc_lr.unwrap_or(bc.lr);
-                bc.planner_candidates = a.bc_planner_candidates.unwrap_or(bc.planner_candidates);
                 cfg.warm_start = Some(bc);
-            } else if a.bc_planner_candidates.is_some()
-                || a.bc_episodes.is_some()
+            } else if a.bc_episodes.is_some()
                 || a.bc_epochs.is_some()
                 || a.bc_noise.is_some()
                 || a.bc_lr.is_some()
@@ -402,12 +415,14 @@ fn main() -> ExitCode {
             )
         }
         Cmd::Eval(a) => {
+            if a.smac_opponent.is_some() {
+                return removed_smac_flag("--smac-opponent");
+            }
             let ov = agtrl_train::inference::EvalOverrides {
                 comm_dropout: a.comm_dropout,
                 drop_edges: a.drop_edges,
                 agents: a.agents,
                 fov: a.fov,
-                smac_opponent: a.smac_opponent,
                 handicap: a.handicap,
             };
             cli::eval(
@@ -426,16 +441,18 @@ fn main() -> ExitCode {
             smac_opponent,
             handicap,
             json,
-        } => agtrl_train::compare::run(
-            &run,
-            episodes,
-            seed,
-            agtrl_train::compare::SmacSetup {
-                opponent: smac_opponent,
-                handicap,
-            },
-            json.as_deref(),
-        ),
+        } => {
+            if smac_opponent.is_some() {
+                return removed_smac_flag("--smac-opponent");
+            }
+            agtrl_train::compare::run(
+                &run,
+                episodes,
+                seed,
+                agtrl_train::compare::SmacSetup { handicap },
+                json.as_deref(),
+            )
+        }
         Cmd::Summary { runs, json } => agtrl_train::summary::print(&runs, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
