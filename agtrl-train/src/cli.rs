@@ -311,7 +311,7 @@ pub(crate) fn load_run_policy(
 }
 
 /// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
-/// scripted win-rate protocol of agtrl-env's SMAC tests) instead of a seed derived from `seed`.
+/// reference protocol of agtrl-env's `smac::evaluate`) instead of a seed derived from `seed`.
 pub fn eval(
     run_dir: &Path,
     episodes: usize,

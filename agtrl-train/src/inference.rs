@@ -114,9 +114,9 @@ pub fn success_name(env: &str) -> &'static str {
 pub enum EpisodeSeeds {
     /// A seed derived from this seed, the copy and k (`agtrl eval --seed`).
     Derived(u64),
-    /// Seed `start + k`: agtrl-env's scripted win-rate protocol
-    /// (`agtrl_env::smac::evaluate`, seeds 1000..1200), so a trained policy plays exactly
-    /// the scripted policies' episodes (`agtrl eval --episode-seeds 1000`).
+    /// Seed `start + k`: agtrl-env's reference protocol (`agtrl_env::smac::evaluate`), so
+    /// a trained policy plays exactly the reference policies' episodes (`agtrl eval
+    /// --episode-seeds 1000`).
     Consecutive(u64),
 }
 

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use agtrl_env::trace::json_files_in;
-use agtrl_env::trace::mpe::{TOLERANCE, replay_file, replay_files};
+use agtrl_env::trace::mpe::{TOLERANCE, TraceReport, replay_file};
 
 /// The recorded mpe2 traces (`tests/fixtures/mpe/`, made by the `gen.py` kept beside them).
 /// Missing fixtures fail the test: they are the proof of fidelity.
@@ -29,7 +29,14 @@ fn check_dir(dir: &Path, min_files: usize) {
         dir.display(),
         files.len()
     );
-    let reports = replay_files(&files).unwrap_or_else(|e| panic!("{e}"));
+    let reports: Vec<TraceReport> = files
+        .iter()
+        .map(|f| {
+            let r = replay_file(f).unwrap_or_else(|e| panic!("{e}"));
+            r.check().unwrap_or_else(|e| panic!("{e}"));
+            r
+        })
+        .collect();
     for r in &reports {
         println!("{r}");
         assert!(r.max_error() <= TOLERANCE, "{r}");
@@ -95,7 +102,7 @@ fn a_corrupted_trace_is_reported() {
     assert!(r.pos_err > 1e-3, "{r}");
     let err = r.check().unwrap_err().to_string();
     assert!(err.contains("positions"), "{err}");
-    assert!(replay_files(&[p]).is_err());
+    assert!(agtrl_env::trace::replay_files(&[p]).is_err());
 }
 
 #[test]

@@ -419,15 +419,3 @@ pub(crate) fn replay_text(path: &Path, text: &str) -> Result<TraceReport, EnvErr
         reset_err,
     })
 }
-
-/// Replay every file; `Err` on the first unreadable or malformed file or the first file
-/// that deviates beyond the tolerances ([`TraceReport::check`]).
-pub fn replay_files(paths: &[PathBuf]) -> Result<Vec<TraceReport>, EnvError> {
-    let mut out = Vec::with_capacity(paths.len());
-    for p in paths {
-        let r = replay_file(p)?;
-        r.check()?;
-        out.push(r);
-    }
-    Ok(out)
-}
