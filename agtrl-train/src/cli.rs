@@ -271,9 +271,6 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
     );
     println!("{:<28} {}", "agents", opt(ov.agents.map(|v| v.to_string())));
     println!("{:<28} {}", "fov", opt(ov.fov.map(|v| v.to_string())));
-    if let Some(o) = ov.smac_opponent {
-        println!("{:<28} {}", "smac opponent", o.name());
-    }
     if let Some(h) = ov.handicap {
         println!("{:<28} {h} (not the real task)", "handicap");
     }
@@ -292,7 +289,7 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
 }
 
 /// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
-/// scripted win-rate protocol of agtrl-env's SMAC tests) instead of a seed derived from `seed`.
+/// reference protocol of agtrl-env's `smac::evaluate`) instead of a seed derived from `seed`.
 pub fn eval(
     run_dir: &Path,
     episodes: usize,
@@ -355,9 +352,6 @@ fn eval_name(ov: &EvalOverrides, episodes: usize, seed: u64) -> String {
     if let Some(v) = ov.fov {
         s.push_str(&format!("-fov{v}"));
     }
-    if let Some(v) = ov.smac_opponent {
-        s.push_str(&format!("-vs-{}", v.name()));
-    }
     if let Some(v) = ov.handicap {
         s.push_str(&format!("-handicap{v}"));
     }
@@ -383,8 +377,9 @@ pub fn plot(run_dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `agtrl replay-trace`: replays every file (folders expand to their `*.json`), prints the
-/// errors per file, fails when any file is malformed or deviates by more than 1e-9.
+/// `agtrl replay-trace`: replays every file (folders expand to their `*.json`), mpe2 or
+/// SMAX by the file's header, prints the errors per field and file, fails when any file
+/// is malformed or deviates beyond its tolerances.
 pub fn replay_trace(paths: &[PathBuf]) -> anyhow::Result<()> {
     let mut files = Vec::new();
     for p in paths {
