@@ -27,7 +27,15 @@ timeout 300 "$bin" eval --run "$run" --episodes 20 --comm-dropout 0.4 --drop-edg
 timeout 300 "$bin" eval --run "$run" --episodes 10 --agents 6 --fov 360
 "$bin" plot --run "$run" --out "$tmp/curves.png"
 test -s "$tmp/curves.png"
-"$bin" replay-trace "$fixtures" agtrl-train/agtrl-env/tests/traces
+"$bin" replay-trace "$fixtures" agtrl-train/agtrl-env/tests/traces \
+    agtrl-train/agtrl-env/tests/fixtures/smax agtrl-train/agtrl-env/tests/fixtures/smax-more
+# A SMAX trace cut short must be refused by `agtrl replay-trace` too.
+head -c 5000 agtrl-train/agtrl-env/tests/fixtures/smax/3m_heuristic_seed5.json > "$tmp/smax-truncated.json"
+if "$bin" replay-trace "$tmp/smax-truncated.json" 2> "$tmp/err"; then
+    echo "ERROR: agtrl replay-trace accepted a truncated SMAX trace" >&2
+    exit 1
+fi
+echo "ok: truncated SMAX trace refused ($(head -c 160 "$tmp/err"))"
 # Bad input: each must exit non-zero.
 head -c 1000 "$run/checkpoint.safetensors" > "$tmp/trunc" && cp "$tmp/trunc" "$run/checkpoint.safetensors"
 for cmd in \
