@@ -7,6 +7,10 @@ use std::path::Path;
 use agtrl_core::config::{ConfigError, ModelConfig};
 use agtrl_core::format::{TensorKey, expected_tensors};
 
+/// The metadata key agtrl-train writes instead of [`CONFIG_KEY`] for the host-only
+/// recurrent agent of `--algo qmix` / `vdn` (refused with [`ImportError::RecurrentAgent`]).
+pub const RNN_AGENT_KEY: &str = "agtrl_rnn_agent";
+
 /// The metadata key holding the model config JSON.
 pub const CONFIG_KEY: &str = "agtrl_config";
 
@@ -49,6 +53,12 @@ pub enum ImportError {
         "safetensors metadata has no \"agtrl_config\" key (save with agtrl_reference.save_safetensors)"
     )]
     MissingConfig,
+    /// The file holds pymarl2's recurrent (GRU) agent of `agtrl train --algo qmix` / `vdn`
+    /// (metadata key `agtrl_rnn_agent`), which runs on the host only.
+    #[error(
+        "this model is the recurrent (GRU) agent of a qmix/vdn run (metadata \"agtrl_rnn_agent\"); it runs on the host only — agtrl-export exports the AGTRL network (ppo, agtrl-vd, agtrl-qmix runs)"
+    )]
+    RecurrentAgent,
     /// `agtrl_config` is not valid config JSON.
     #[error("invalid agtrl_config JSON: {0}")]
     BadConfigJson(String),
@@ -173,9 +183,11 @@ impl StateDict {
             .map_err(|e| ImportError::NotSafetensors(e.to_string()))?;
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| ImportError::NotSafetensors(e.to_string()))?;
-        let json = meta
-            .metadata()
-            .as_ref()
+        let entries = meta.metadata().as_ref();
+        if entries.is_some_and(|m| m.contains_key(RNN_AGENT_KEY)) {
+            return Err(ImportError::RecurrentAgent);
+        }
+        let json = entries
             .and_then(|m| m.get(CONFIG_KEY))
             .ok_or(ImportError::MissingConfig)?;
         let config = parse_config(json)?;

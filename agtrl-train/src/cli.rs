@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::config::TrainConfig;
 use crate::inference::{
-    EpisodeSeeds, EvalOverrides, EvalReport, build_envs, evaluate, evaluate_seeded,
+    Actor, EpisodeSeeds, EvalOverrides, EvalReport, build_envs, evaluate_actor,
 };
 use crate::model::Policy;
 use crate::run::{self, files};
@@ -16,12 +16,6 @@ use crate::store::{load_policy, write_atomic};
 use crate::training::{Learner, Ppo};
 
 fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
-    if cfg.algo != "ppo" {
-        bail!(
-            "unknown --algo `{}`; valid: ppo (value decomposition is not implemented yet)",
-            cfg.algo
-        );
-    }
     if cfg.steps == 0 {
         bail!("--steps must be > 0");
     }
@@ -72,7 +66,7 @@ pub fn train(
     if let Some(bc) = &cfg.warm_start {
         bc.validate().map_err(anyhow::Error::msg)?;
         bc.check_env(&cfg.env).map_err(anyhow::Error::msg)?;
-        if cfg.algo != "ppo" {
+        if cfg.algo.is_vd() {
             bail!("--warm-start needs --algo ppo (got {})", cfg.algo);
         }
     }
@@ -84,7 +78,7 @@ pub fn train(
             .set_handicap(h.start)
             .context("--handicap")?;
     }
-    if cfg.algo.starts_with("vd") {
+    if cfg.algo.is_vd() {
         return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
     }
     check_config(cfg)?;
@@ -149,7 +143,9 @@ pub fn train(
         max_updates,
         time_limit_min,
     };
-    drive(out, cfg, &mut learner, wall0, limits, message, Ppo::policy)
+    drive(out, cfg, &mut learner, wall0, limits, message, |l: &Ppo| {
+        Actor::Policy(Box::new(l.policy()))
+    })
 }
 
 /// How long `train` runs in this invocation and whether it shows a progress bar.
@@ -173,7 +169,7 @@ pub(crate) fn drive<L: Learner>(
     wall0: f64,
     limits: Limits,
     mut message: impl FnMut(&crate::training::UpdateStats) -> String,
-    policy: impl FnOnce(&L) -> Policy,
+    actor: impl FnOnce(&L) -> Actor,
 ) -> anyhow::Result<()> {
     let bar = if limits.progress {
         ProgressBar::new(cfg.steps)
@@ -212,17 +208,17 @@ pub(crate) fn drive<L: Learner>(
     }
     if cfg.final_eval_episodes > 0 {
         let device = crate::backend::device();
-        let policy = policy(learner);
+        let mut actor = actor(learner);
         let mut envs = build_envs(
             cfg,
             &EvalOverrides::default(),
             cfg.final_eval_episodes.min(25),
         )?;
-        let report = evaluate(
-            &policy,
+        let report = evaluate_actor(
+            &mut actor,
             &mut envs,
             cfg.final_eval_episodes,
-            1,
+            EpisodeSeeds::Derived(1),
             &device,
             &cfg.env,
         )?;
@@ -313,6 +309,37 @@ pub(crate) fn load_run_policy(
         .with_context(|| format!("{}", model_path.display()))
 }
 
+/// A run's final model as an evaluation actor: the AGTRL network, or the recurrent agent
+/// of `--algo qmix` / `vdn` (its model file carries [`crate::vd::RNN_CONFIG_KEY`]).
+pub(crate) fn load_run_actor(
+    run_dir: &Path,
+    dims: &crate::data::Dims,
+    device: &burn::tensor::Device,
+) -> anyhow::Result<Actor> {
+    let model_path = run_dir.join(files::MODEL);
+    let (tensors, meta) = crate::store::load_tensors(&model_path)?;
+    let Some(json) = meta.get(crate::vd::RNN_CONFIG_KEY) else {
+        return Ok(Actor::Policy(Box::new(load_run_policy(
+            run_dir, dims, device,
+        )?)));
+    };
+    let rcfg: crate::vd::RnnConfig = serde_json::from_str(json)
+        .with_context(|| format!("{}: {}", model_path.display(), crate::vd::RNN_CONFIG_KEY))?;
+    if rcfg.obs_dim != dims.rows * dims.feat || rcfg.agents != dims.agents {
+        bail!(
+            "{}: the recurrent agent reads {} observation values for {} agents, but the environment with these settings gives {} for {} (its input size is fixed)",
+            model_path.display(),
+            rcfg.obs_dim,
+            rcfg.agents,
+            dims.rows * dims.feat,
+            dims.agents
+        );
+    }
+    let agent = crate::vd::RnnAgent::from_tensors(&rcfg, &tensors, 1, device)
+        .with_context(|| format!("{}", model_path.display()))?;
+    Ok(Actor::rnn(agent, rcfg))
+}
+
 /// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
 /// scripted win-rate protocol of agtrl-env's SMAC tests) instead of a seed derived from `seed`.
 pub fn eval(
@@ -335,12 +362,12 @@ pub fn eval(
     let mut envs = build_envs(&cfg, ov, episodes.min(25))
         .context("cannot build the evaluation environment")?;
     let device = crate::backend::device();
-    let policy = load_run_policy(run_dir, &envs.dims, &device)?;
+    let mut actor = load_run_actor(run_dir, &envs.dims, &device)?;
     let seeds = match first_seed {
         Some(s) => EpisodeSeeds::Consecutive(s),
         None => EpisodeSeeds::Derived(seed),
     };
-    let report = evaluate_seeded(&policy, &mut envs, episodes, seeds, &device, &cfg.env)?;
+    let report = evaluate_actor(&mut actor, &mut envs, episodes, seeds, &device, &cfg.env)?;
     print_report(run_dir, ov, &report);
     let path = match json {
         Some(p) => p.to_path_buf(),

@@ -4,6 +4,108 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{Attention, PolicyConfig};
 
+/// The learner `agtrl train --algo` selects (`config.json` → `"algo"`, stored by its
+/// [`Algo::name`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+#[non_exhaustive]
+pub enum Algo {
+    /// PPO with the AGTRL actor and a centralised critic (the paper's learner).
+    #[default]
+    Ppo,
+    /// QMIX: pymarl2's GRU agent + the monotonic hypernetwork mixer.
+    Qmix,
+    /// VDN: pymarl2's GRU agent + the additive mixer.
+    Vdn,
+    /// The AGTRL graph-transformer agent + the paper's transformer mixer (Fig. 2).
+    AgtrlVd,
+    /// The AGTRL graph-transformer agent + the QMIX hypernetwork mixer.
+    AgtrlQmix,
+}
+
+/// An `--algo` name that names no learner.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AlgoError {
+    /// The name is not one of [`Algo::ALL`] nor an alias.
+    #[error(
+        "unknown --algo `{0}`; valid: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases: vd and vd:transformer = agtrl-vd, vd:qmix = agtrl-qmix)"
+    )]
+    Unknown(String),
+}
+
+impl Algo {
+    /// Every learner with its `--algo` name.
+    pub const ALL: [(Algo, &'static str); 5] = [
+        (Algo::Ppo, "ppo"),
+        (Algo::Qmix, "qmix"),
+        (Algo::Vdn, "vdn"),
+        (Algo::AgtrlVd, "agtrl-vd"),
+        (Algo::AgtrlQmix, "agtrl-qmix"),
+    ];
+
+    /// Parses an `--algo` name or one of the older aliases `vd`, `vd:transformer`
+    /// (= `agtrl-vd`) and `vd:qmix` (= `agtrl-qmix`).
+    pub fn parse(s: &str) -> Result<Self, AlgoError> {
+        match s {
+            "vd" | "vd:transformer" => return Ok(Algo::AgtrlVd),
+            "vd:qmix" => return Ok(Algo::AgtrlQmix),
+            _ => {}
+        }
+        Algo::ALL
+            .iter()
+            .find(|(_, n)| *n == s)
+            .map(|(a, _)| *a)
+            .ok_or_else(|| AlgoError::Unknown(s.to_string()))
+    }
+
+    /// The `--algo` name.
+    pub fn name(self) -> &'static str {
+        Algo::ALL
+            .iter()
+            .find(|(a, _)| *a == self)
+            .map(|(_, n)| *n)
+            .unwrap_or("ppo")
+    }
+
+    /// Whether the learner's agent reads the flat observation (pymarl2's GRU agent of qmix
+    /// and vdn) rather than entity rows.
+    pub fn flat_obs(self) -> bool {
+        matches!(self, Algo::Qmix | Algo::Vdn)
+    }
+
+    /// Whether this is a value-decomposition learner ([`crate::vd`]).
+    pub fn is_vd(self) -> bool {
+        self != Algo::Ppo
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = AlgoError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Algo::parse(s)
+    }
+}
+
+impl TryFrom<String> for Algo {
+    type Error = AlgoError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        Algo::parse(&s)
+    }
+}
+
+impl From<Algo> for String {
+    fn from(a: Algo) -> String {
+        a.name().to_string()
+    }
+}
+
 /// The paper's ablations, each a switch on the one code path.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, PartialOrd, Ord, Hash)]
 #[serde(rename_all = "kebab-case")]
@@ -171,8 +273,8 @@ pub struct TrainConfig {
     pub env: String,
     /// Agents (Spread N, tag predators); `None` = the environment default.
     pub agents: Option<usize>,
-    /// Learner (`ppo`).
-    pub algo: String,
+    /// Learner.
+    pub algo: Algo,
     /// Ablations switched on.
     pub ablations: Vec<Ablation>,
     /// Entity view.
@@ -290,7 +392,7 @@ impl TrainConfig {
         TrainConfig {
             env: env.to_string(),
             agents: None,
-            algo: "ppo".into(),
+            algo: Algo::Ppo,
             ablations: Vec::new(),
             view: ViewConfig::for_env(env),
             steps,

@@ -1,13 +1,14 @@
 //! Building environments for a run, and greedy evaluation of a policy.
 
 use agtrl_env::{EnvOptions, MultiAgentEnv, ObsView, make_env};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Ablation, TrainConfig};
-use crate::data::{EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
+use crate::data::{Dims, EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
 use crate::model::Policy;
 use crate::training::reset_seed;
+use crate::vd::rnn::{RnnAgent, RnnConfig, with_agent_ids};
 
 /// The paper's communication radius per environment (Spread 1.0, Predator-Prey 2.0, SMAC 15).
 pub fn default_radius(env: &str) -> f32 {
@@ -80,7 +81,7 @@ pub fn build_envs(
         }
         envs.push(e);
     }
-    EnvBatch::new(envs, !cfg.has(Ablation::NoGraph))
+    EnvBatch::new(envs, !cfg.has(Ablation::NoGraph) && !cfg.algo.flat_obs())
 }
 
 /// Results of a greedy evaluation.
@@ -134,6 +135,86 @@ impl EpisodeSeeds {
     }
 }
 
+/// A greedy actor: the network whose argmax Q over available actions an agent plays.
+#[derive(Clone, Debug)]
+pub enum Actor {
+    /// The AGTRL network (stateless), on entity rows or the flat vector.
+    Policy(Box<Policy>),
+    /// pymarl2's GRU agent on the flat observation ++ agent id; carries each agent's hidden
+    /// state from step to step.
+    Rnn {
+        /// The network.
+        agent: Box<RnnAgent>,
+        /// Its sizes.
+        cfg: RnnConfig,
+        /// Hidden state `[B, H]` (zeros at an episode's start).
+        hidden: Vec<f32>,
+    },
+}
+
+impl Actor {
+    /// A recurrent actor with zero hidden state.
+    pub fn rnn(agent: RnnAgent, cfg: RnnConfig) -> Self {
+        Actor::Rnn {
+            agent: Box::new(agent),
+            cfg,
+            hidden: Vec::new(),
+        }
+    }
+
+    /// Q values `[B, A]` (row-major) for one step's observations; a recurrent actor
+    /// advances its hidden state.
+    pub fn q_values(&mut self, obs: &ObsBatch, d: &Dims, device: &Device) -> Vec<f32> {
+        let b = obs.avail.len() / d.actions.max(1);
+        match self {
+            Actor::Policy(p) => {
+                let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, d, device);
+                to_vec(p.forward(o, a))
+            }
+            Actor::Rnn { agent, cfg, hidden } => {
+                let hd = cfg.hidden;
+                if hidden.len() != b * hd {
+                    *hidden = vec![0.0; b * hd];
+                }
+                let x = with_agent_ids(&obs.rows, d.rows * d.feat, d.agents);
+                let x = Tensor::<2>::from_data(TensorData::new(x, [b, cfg.input_dim()]), device);
+                let h = Tensor::<2>::from_data(
+                    TensorData::new(std::mem::take(hidden), [b, hd]),
+                    device,
+                );
+                let (q, h) = agent.step(x, h);
+                *hidden = to_vec(h);
+                to_vec(q)
+            }
+        }
+    }
+
+    /// Environment copy `copy` starts a new episode: zero its agents' hidden state.
+    pub fn reset_copy(&mut self, copy: usize, agents: usize) {
+        if let Actor::Rnn { cfg, hidden, .. } = self {
+            let hd = cfg.hidden;
+            let lo = (copy * agents * hd).min(hidden.len());
+            let hi = ((copy + 1) * agents * hd).min(hidden.len());
+            hidden[lo..hi].fill(0.0);
+        }
+    }
+
+    /// Sets the recurrent hidden state (ignored by a stateless actor).
+    pub fn set_hidden(&mut self, h: Vec<f32>) {
+        if let Actor::Rnn { hidden, .. } = self {
+            *hidden = h;
+        }
+    }
+
+    /// Takes the recurrent hidden state out (empty for a stateless actor).
+    pub fn take_hidden(&mut self) -> Vec<f32> {
+        match self {
+            Actor::Rnn { hidden, .. } => std::mem::take(hidden),
+            Actor::Policy(_) => Vec::new(),
+        }
+    }
+}
+
 /// Runs `episodes` greedy (argmax Q over available actions) episodes of `policy` on `envs`,
 /// episode k reset with a seed derived from `seed` and k. Deterministic.
 pub fn evaluate(
@@ -163,7 +244,22 @@ pub fn evaluate_seeded(
     device: &Device,
     env_name: &str,
 ) -> Result<EvalReport, agtrl_env::EnvError> {
+    let mut actor = Actor::Policy(Box::new(policy.clone()));
+    evaluate_actor(&mut actor, envs, episodes, seeds, device, env_name)
+}
+
+/// [`evaluate_seeded`] for any [`Actor`] (a recurrent one's hidden state restarts with
+/// every episode).
+pub fn evaluate_actor(
+    actor: &mut Actor,
+    envs: &mut EnvBatch,
+    episodes: usize,
+    seeds: EpisodeSeeds,
+    device: &Device,
+    env_name: &str,
+) -> Result<EvalReport, agtrl_env::EnvError> {
     let d = envs.dims;
+    actor.set_hidden(Vec::new());
     let n_envs = envs.len();
     let mut next = 0usize;
     let mut active = vec![false; n_envs];
@@ -182,8 +278,7 @@ pub fn evaluate_seeded(
     while active.iter().any(|&a| a) {
         envs.observe(&mut obs)?;
         let b = envs.batch();
-        let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, &d, device);
-        let q = to_vec(policy.forward(o, a));
+        let q = actor.q_values(&obs, &d, device);
         let mut actions = vec![0usize; b];
         for (i, act) in actions.iter_mut().enumerate() {
             let (qs, av) = (
@@ -226,6 +321,7 @@ pub fn evaluate_seeded(
                 envs.reset(e, seeds.seed(e, u64::MAX));
                 *act = false;
             }
+            actor.reset_copy(e, d.agents);
         }
     }
     let n = rets.len().max(1) as f64;

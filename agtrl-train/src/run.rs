@@ -480,11 +480,18 @@ pub fn save_checkpoint(dir: &Path, learner: &dyn Learner) -> Result<(), RunError
 
 /// Writes the final model and the calibration record.
 pub fn finish(dir: &Path, learner: &dyn Learner) -> Result<(), RunError> {
-    store::save_policy(
-        &dir.join(files::MODEL),
-        learner.policy_config(),
-        &learner.policy_tensors(),
-    )?;
+    match learner.model_metadata() {
+        Some((key, json)) => store::save_tensors(
+            &dir.join(files::MODEL),
+            std::collections::HashMap::from([(key, json)]),
+            &learner.policy_tensors(),
+        )?,
+        None => store::save_policy(
+            &dir.join(files::MODEL),
+            learner.policy_config(),
+            &learner.policy_tensors(),
+        )?,
+    }
     let calib = Calib {
         samples: learner
             .calibration()

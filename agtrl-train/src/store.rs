@@ -204,6 +204,31 @@ pub fn save_policy(
     write_atomic(path, &bytes)
 }
 
+/// Saves named tensors with the given metadata, atomically (a model that is not the AGTRL
+/// network, e.g. the recurrent agent of `--algo qmix`).
+pub fn save_tensors(
+    path: &Path,
+    metadata: HashMap<String, String>,
+    tensors: &[NamedTensor],
+) -> Result<(), StoreError> {
+    let bytes = to_bytes(tensors, metadata).map_err(|reason| StoreError::Format {
+        path: path.to_path_buf(),
+        reason,
+    })?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads a weight file's tensors and metadata.
+pub fn load_tensors(
+    path: &Path,
+) -> Result<(Vec<NamedTensor>, HashMap<String, String>), StoreError> {
+    let bytes = fs::read(path).map_err(|source| StoreError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    from_bytes(&bytes, path)
+}
+
 /// Loads a policy file: its config and its tensors. `default_rows` is used when the config
 /// has no `max_rows` (files written by the PyTorch reference).
 pub fn load_policy(

@@ -114,6 +114,11 @@ pub trait Learner {
     fn policy_config(&self) -> &PolicyConfig;
     /// The policy weights, PyTorch-named.
     fn policy_tensors(&self) -> Vec<NamedTensor>;
+    /// The final model file's metadata entry when the agent is not the AGTRL network
+    /// (key, config JSON); `None` = the policy config under `agtrl_config`.
+    fn model_metadata(&self) -> Option<(String, String)> {
+        None
+    }
     /// Everything needed to continue: tensors (model + optimiser) and a JSON state.
     fn checkpoint(&self) -> Result<Checkpoint, TrainError>;
     /// A sample of recorded observations `(rows [R][D], allow [R][R])` for int8 calibration.

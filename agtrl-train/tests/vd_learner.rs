@@ -2,11 +2,11 @@
 //! gives the same run bit for bit, checkpoints restore it, and `agtrl train --algo vd`
 //! writes a run folder whose model loads.
 
-use agtrl_train::config::TrainConfig;
+use agtrl_train::config::{Algo, TrainConfig};
 use agtrl_train::inference::{EvalOverrides, build_envs};
 use agtrl_train::model::{Attention, Policy, PolicyConfig, SplitMix, init_tensors, param_names};
 use agtrl_train::training::{Learner, UpdateStats};
-use agtrl_train::vd::{MixerKind, Vd, VdConfig, agent_forward};
+use agtrl_train::vd::{AgentKind, MixerKind, Vd, VdConfig, agent_forward};
 use burn::tensor::{Bool, Tensor, TensorData};
 
 fn tiny(mixer: MixerKind) -> VdConfig {
@@ -232,15 +232,21 @@ fn config_validation_names_the_field() {
     .validate()
     .unwrap_err();
     assert!(e.contains("dropout"), "{e}");
-    assert_eq!(
-        VdConfig::for_algo("vd:qmix").unwrap().mixer,
-        MixerKind::Qmix
+    let parse = |s: &str| VdConfig::for_algo(Algo::parse(s).unwrap()).unwrap();
+    assert_eq!(parse("vd:qmix").mixer, MixerKind::Qmix);
+    assert_eq!(parse("vd:qmix").agent, AgentKind::Agtrl);
+    assert_eq!(parse("vd").mixer, MixerKind::Transformer);
+    assert_eq!(parse("agtrl-vd").mixer, MixerKind::Transformer);
+    assert_eq!(parse("qmix").agent, AgentKind::Rnn);
+    assert_eq!(parse("qmix").hypernet_embed, 64, "pymarl2's qmix.yaml");
+    assert_eq!(parse("vdn").mixer, MixerKind::Vdn);
+    assert!(VdConfig::for_algo(Algo::Ppo).is_err());
+    // An unknown name lists the valid ones.
+    let e = Algo::parse("vd:vdn").unwrap_err().to_string();
+    assert!(
+        e.contains("qmix") && e.contains("agtrl-vd") && e.contains("ppo"),
+        "{e}"
     );
-    assert_eq!(
-        VdConfig::for_algo("vd").unwrap().mixer,
-        MixerKind::Transformer
-    );
-    assert!(VdConfig::for_algo("vd:vdn").unwrap_err().contains("qmix"));
     // A buffer that cannot fit is refused up front, not by the allocator.
     let cfg = TrainConfig::new("spread", 1000, 1);
     let envs = build_envs(&cfg, &EvalOverrides::default(), 1).unwrap();
@@ -267,7 +273,8 @@ fn cli_trains_a_vd_run_whose_model_loads() {
         .args([
             "train", "--env", "spread", "--algo", "vd:qmix", "--steps", "400",
         ])
-        .args(["--seed", "1", "--eval-episodes", "2", "--quiet", "--out"])
+        .args(["--seed", "1", "--eval-episodes", "2", "--quiet"])
+        .args(["--n-envs", "8", "--episodes-per-update", "8", "--out"])
         .arg(&dir)
         .output()
         .unwrap();
@@ -446,6 +453,6 @@ fn cli_vd_flags_land_in_config_and_resume_is_exact() {
         .output()
         .unwrap();
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--algo vd"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("value-decomposition --algo"));
     let _ = std::fs::remove_dir_all(&base);
 }

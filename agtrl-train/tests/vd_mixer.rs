@@ -252,6 +252,10 @@ fn named_tensors_round_trip_and_bad_sets_are_errors() {
 fn mixer_kind_parse() {
     assert_eq!(MixerKind::parse("qmix"), Ok(MixerKind::Qmix));
     assert_eq!(MixerKind::parse("transformer"), Ok(MixerKind::Transformer));
-    let e = MixerKind::parse("vdn").unwrap_err();
-    assert!(e.contains("qmix") && e.contains("transformer"), "{e}");
+    assert_eq!(MixerKind::parse("vdn"), Ok(MixerKind::Vdn));
+    let e = MixerKind::parse("qplex").unwrap_err();
+    assert!(
+        e.contains("qmix") && e.contains("transformer") && e.contains("vdn"),
+        "{e}"
+    );
 }

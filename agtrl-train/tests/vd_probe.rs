@@ -57,7 +57,15 @@ fn probe_spread() {
         k += 1;
         if k.is_multiple_of(25) {
             let mut ev = build_envs(&cfg, &EvalOverrides::default(), 25).unwrap();
-            let r = evaluate(&l.policy(), &mut ev, 50, 1, &dev, "spread").unwrap();
+            let r = evaluate(
+                &l.policy().expect("AGTRL agent"),
+                &mut ev,
+                50,
+                1,
+                &dev,
+                "spread",
+            )
+            .unwrap();
             println!(
                 "wall {:7.1}s steps {:7} eps {:.3} td {:.4} qtot {:.3} explore-return {:8.3} | greedy(50) return {:8.3} POL {:.3}",
                 t0.elapsed().as_secs_f64(),

@@ -188,7 +188,7 @@ fn train_one_step(mixer: MixerKind, terminal: bool) -> (f32, f32, Vec<usize>) {
     let dev = agtrl_train::backend::device();
     let obs = Tensor::<3>::from_data(TensorData::new(ep.rows[..8].to_vec(), [2, 1, 4]), &dev);
     let allow = Tensor::<3, Bool>::from_data(TensorData::new(vec![true, true], [2, 1, 1]), &dev);
-    let q = agtrl_train::data::to_vec(l.policy().forward(obs, allow));
+    let q = agtrl_train::data::to_vec(l.policy().expect("AGTRL agent").forward(obs, allow));
     let greedy = (0..2)
         .map(|i| agtrl_train::vd::learner::greedy(&q[i * 3..(i + 1) * 3], &[true; 3]))
         .collect();

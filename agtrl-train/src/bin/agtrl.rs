@@ -99,9 +99,10 @@ struct TrainArgs {
     /// Environment: spread, tag or smac:<scenario>.
     #[arg(long)]
     env: String,
-    /// Learner.
-    #[arg(long, default_value = "ppo", value_parser = ["ppo", "vd", "vd:qmix", "vd:transformer"])]
-    algo: String,
+    /// Learner: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases vd, vd:transformer = agtrl-vd;
+    /// vd:qmix = agtrl-qmix).
+    #[arg(long, default_value = "ppo", value_parser = agtrl_train::config::Algo::parse)]
+    algo: agtrl_train::config::Algo,
     /// Ablations (repeatable): no-graph, no-transformer, no-ag-in, no-is-ag, no-dynamic, no-adaptive.
     #[arg(long, value_parser = parse_ablation)]
     ablation: Vec<agtrl_train::config::Ablation>,
@@ -115,11 +116,15 @@ struct TrainArgs {
     #[arg(long, default_value_t = 42)]
     seed: u64,
     /// Run folder.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "dry_run")]
+    out: Option<PathBuf>,
     /// Continue the run in --out from its checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Print every learner's parameters and FLOPs per forward on this environment (counted
+    /// from the layer shapes) and exit without training.
+    #[arg(long)]
+    dry_run: bool,
     /// Learning rate.
     #[arg(long)]
     lr: Option<f64>,
@@ -278,12 +283,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Train(a) => {
+            let out = a.out.clone().unwrap_or_default();
             let mut cfg = agtrl_train::config::TrainConfig::new(
                 &a.env,
                 a.steps.unwrap_or_else(|| {
                     // `--resume` without `--steps` keeps the run's own target.
                     a.resume
-                        .then(|| agtrl_train::run::load_config(&a.out).ok())
+                        .then(|| agtrl_train::run::load_config(&out).ok())
                         .flatten()
                         .map(|c| c.steps)
                         .unwrap_or_else(|| agtrl_train::config::TrainConfig::default_steps(&a.env))
@@ -338,14 +344,14 @@ fn main() -> ExitCode {
             if let Some(v) = a.lr_decay {
                 p.lr_decay = v;
             }
-            if cfg.algo.starts_with("vd") {
-                if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(&cfg.algo) {
-                    cfg.vd.mixer = v.mixer;
+            if cfg.algo.is_vd() {
+                if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(cfg.algo) {
+                    cfg.vd = v;
                 }
                 a.vd.apply(&mut cfg.vd, a.lr, a.gamma, a.n_envs, a.head_gain);
             } else if a.vd.any() {
                 eprintln!(
-                    "error: the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need --algo vd, vd:qmix or vd:transformer"
+                    "error: the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need a value-decomposition --algo (qmix, vdn, agtrl-vd, agtrl-qmix)"
                 );
                 return ExitCode::FAILURE;
             }
@@ -391,9 +397,38 @@ fn main() -> ExitCode {
             if let Some(v) = a.eval_episodes {
                 cfg.final_eval_episodes = v;
             }
+            if a.dry_run {
+                return match agtrl_train::vd::dry_run(&cfg) {
+                    Ok(rows) => {
+                        println!(
+                            "{:<11} {:>12} {:>17} {:>14} {:>19}",
+                            "algo",
+                            "agent params",
+                            "agent FLOPs/step",
+                            "central params",
+                            "central FLOPs/step"
+                        );
+                        for c in rows {
+                            println!(
+                                "{:<11} {:>12} {:>17} {:>14} {:>19}",
+                                c.algo.name(),
+                                c.agent_params,
+                                c.agent_flops,
+                                c.central_params,
+                                c.central_flops
+                            );
+                        }
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        ExitCode::FAILURE
+                    }
+                };
+            }
             cli::train(
                 &cfg,
-                &a.out,
+                &out,
                 a.resume,
                 !a.quiet,
                 a.max_updates,

@@ -11,10 +11,12 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use super::VdConfig;
 use super::mixer::{Mixer, MixerConfig, mixer_names};
 use super::replay::{Episode, EpisodeBuffer, EpisodeShape};
+use super::rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig, with_agent_ids};
+use super::{AgentKind, VdConfig};
 use crate::data::{EnvBatch, ObsBatch, obs_tensors, to_vec};
+use crate::inference::Actor;
 use crate::model::{
     Attention, Masks, NamedTensor, Policy, PolicyConfig, SplitMix, init_tensors, param_names,
 };
@@ -26,10 +28,73 @@ pub const MIXER_ID_BASE: u64 = 100_000;
 /// Agent network and mixer, optimised together.
 #[derive(Module, Debug)]
 pub struct VdModel {
-    /// The parameter-shared AGTRL agent network (Q(s, a) per agent).
-    pub agent: Policy,
+    /// The parameter-shared per-agent Q network.
+    pub agent: Agent,
     /// The mixer.
     pub mixer: Mixer,
+}
+
+/// The per-agent Q network: exactly one field is `Some` ([`AgentKind`]).
+#[derive(Module, Debug)]
+pub struct Agent {
+    /// The AGTRL graph-transformer network.
+    pub agtrl: Option<Policy>,
+    /// pymarl2's GRU agent.
+    pub rnn: Option<RnnAgent>,
+}
+
+impl Agent {
+    /// Q values and agent embeddings of whole episodes (every slot, from the start of the
+    /// episode, (episode, step, agent) order); `rows`/`allow` as the replay stores them.
+    /// `drop` = dropout masks of the AGTRL agent ([`agent_forward`]).
+    ///
+    /// # Shapes
+    /// - output: (Q `[B·T·N, A]`, embedding `[B·T·N, H]`)
+    #[allow(clippy::too_many_arguments)]
+    fn episodes(
+        &self,
+        pcfg: &PolicyConfig,
+        shape: &EpisodeShape,
+        rows: Vec<f32>,
+        allow: Vec<bool>,
+        (b, t): (usize, usize),
+        device: &Device,
+        drop: &[Tensor<3>],
+    ) -> (Tensor<2>, Tensor<2>) {
+        let n = shape.agents;
+        let m = b * t * n;
+        match (&self.agtrl, &self.rnn) {
+            (Some(p), _) => {
+                let dims = crate::data::Dims {
+                    rows: shape.rows,
+                    feat: shape.feat,
+                    actions: shape.actions,
+                    critic: 0,
+                    agents: n,
+                };
+                let (o, al) = obs_tensors(rows, allow, m, &dims, device);
+                agent_forward(p, pcfg, o, al, drop)
+            }
+            (None, Some(r)) => {
+                let obs_dim = shape.rows * shape.feat;
+                let x = with_agent_ids(&rows, obs_dim, n);
+                let i = obs_dim + n;
+                r.unroll(Tensor::<4>::from_data(
+                    TensorData::new(x, [b, t, n, i]),
+                    device,
+                ))
+            }
+            (None, None) => unreachable!("Vd builds one agent network"),
+        }
+    }
+
+    fn to_tensors(&self, pcfg: &PolicyConfig) -> Vec<NamedTensor> {
+        match (&self.agtrl, &self.rnn) {
+            (Some(p), _) => p.to_tensors(pcfg),
+            (None, Some(r)) => r.to_tensors(),
+            (None, None) => Vec::new(),
+        }
+    }
 }
 
 /// The mask code [`Masks::new`] expects for an attention kind.
@@ -169,6 +234,10 @@ pub struct VdState {
     pub train_rng: u64,
     /// Episodes started per environment copy (reset seeds derive from it).
     pub episodes: Vec<u64>,
+    /// The recurrent agent's hidden state while acting, `[E·N, H]` (empty for the AGTRL
+    /// agent).
+    #[serde(default)]
+    pub hidden: Vec<f32>,
 }
 
 /// One recorded observation for int8 calibration: rows `[R][D]`, allow `[R][R]`.
@@ -178,6 +247,7 @@ pub type CalibSample = (Vec<Vec<f32>>, Vec<Vec<bool>>);
 pub struct Vd {
     cfg: VdConfig,
     policy_cfg: PolicyConfig,
+    rnn_cfg: RnnConfig,
     mixer_cfg: MixerConfig,
     seed: u64,
     device: Device,
@@ -203,7 +273,10 @@ pub fn mixer_config(
         kind: cfg.mixer,
         agents,
         state_dim,
-        agent_hidden: policy.hidden,
+        agent_hidden: match cfg.agent {
+            AgentKind::Agtrl => policy.hidden,
+            AgentKind::Rnn => cfg.rnn_hidden,
+        },
         embed: cfg.mixer_embed,
         hypernet_embed: cfg.hypernet_embed,
         heads: cfg.mixer_heads,
@@ -224,7 +297,8 @@ fn make_optim(cfg: &VdConfig) -> ModuleOptimizer {
 }
 
 fn build(
-    policy_cfg: &PolicyConfig,
+    kind: AgentKind,
+    (policy_cfg, rnn_cfg): (&PolicyConfig, &RnnConfig),
     mixer_cfg: &MixerConfig,
     tensors: &[NamedTensor],
     device: &Device,
@@ -234,10 +308,31 @@ fn build(
         .filter(|t| !t.name.starts_with("mixer."))
         .cloned()
         .collect();
+    let agent = match kind {
+        AgentKind::Agtrl => Agent {
+            agtrl: Some(Policy::from_tensors(policy_cfg, &policy_only, device)?),
+            rnn: None,
+        },
+        AgentKind::Rnn => Agent {
+            agtrl: None,
+            rnn: Some(RnnAgent::from_tensors(rnn_cfg, &policy_only, 1, device)?),
+        },
+    };
     Ok(VdModel {
-        agent: Policy::from_tensors(policy_cfg, &policy_only, device)?,
+        agent,
         mixer: Mixer::from_tensors(mixer_cfg, tensors, MIXER_ID_BASE, device)?,
     })
+}
+
+/// The recurrent agent's sizes for these environments.
+pub fn rnn_config(cfg: &VdConfig, envs: &EnvBatch) -> RnnConfig {
+    let d = envs.dims;
+    RnnConfig {
+        obs_dim: d.rows * d.feat,
+        agents: d.agents,
+        hidden: cfg.rnn_hidden,
+        n_actions: d.actions,
+    }
 }
 
 const TARGET: &str = "target.";
@@ -251,11 +346,22 @@ impl Vd {
         seed: u64,
     ) -> Result<Self, TrainError> {
         let (_, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
+        let rnn_cfg = rnn_config(&cfg, &envs);
         let device = train_device();
         let mut rng = SplitMix::new(seed);
-        let mut tensors = init_tensors(&param_names(&policy_cfg), &mut rng, cfg.head_gain);
+        let agent_names = match cfg.agent {
+            AgentKind::Agtrl => param_names(&policy_cfg),
+            AgentKind::Rnn => rnn_cfg.names(),
+        };
+        let mut tensors = init_tensors(&agent_names, &mut rng, cfg.head_gain);
         tensors.extend(init_tensors(&mixer_names(&mixer_cfg), &mut rng, 1.0));
-        let model = build(&policy_cfg, &mixer_cfg, &tensors, &device)?;
+        let model = build(
+            cfg.agent,
+            (&policy_cfg, &rnn_cfg),
+            &mixer_cfg,
+            &tensors,
+            &device,
+        )?;
         let target = model.valid();
         for i in 0..envs.len() {
             envs.reset(i, reset_seed(seed, i, 0));
@@ -269,6 +375,10 @@ impl Vd {
             act_rng: SplitMix::new(seed ^ 0x5851_F42D_4C95_7F2D).next_u64(),
             train_rng: SplitMix::new(seed ^ 0x1405_7B7E_F767_814F).next_u64(),
             episodes: vec![1; envs.len()],
+            hidden: match cfg.agent {
+                AgentKind::Agtrl => Vec::new(),
+                AgentKind::Rnn => vec![0.0; envs.batch() * rnn_cfg.hidden],
+            },
         };
         let optim = make_optim(&cfg);
         let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
@@ -289,7 +399,16 @@ impl Vd {
         state: VdState,
     ) -> Result<Self, TrainError> {
         let (shape, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
+        let rnn_cfg = rnn_config(&cfg, &envs);
+        if cfg.agent == AgentKind::Rnn && state.hidden.len() != envs.batch() * rnn_cfg.hidden {
+            return Err(TrainError::Checkpoint(format!(
+                "the recurrent agent's hidden state has {} values, expected {}",
+                state.hidden.len(),
+                envs.batch() * rnn_cfg.hidden
+            )));
+        }
         Ok(Vd {
+            rnn_cfg,
             optim,
             buffer: EpisodeBuffer::new(shape, cfg.buffer_episodes),
             current: vec![Episode::new(shape); envs.len()],
@@ -345,8 +464,16 @@ impl Vd {
                 t
             })
             .collect();
-        let model = build(&policy_cfg, &mixer_cfg, &online_t, &device)?;
-        let target = build(&policy_cfg, &mixer_cfg, &target_t, &device.clone().inner())?;
+        let rnn_cfg = rnn_config(&cfg, &envs);
+        let sizes = (&policy_cfg, &rnn_cfg);
+        let model = build(cfg.agent, sizes, &mixer_cfg, &online_t, &device)?;
+        let target = build(
+            cfg.agent,
+            sizes,
+            &mixer_cfg,
+            &target_t,
+            &device.clone().inner(),
+        )?;
         let optim = make_optim(&cfg)
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?;
@@ -480,9 +607,28 @@ impl Vd {
             .expect("model is always present between updates")
     }
 
-    /// The current agent network (no autodiff), for evaluation.
-    pub fn policy(&self) -> Policy {
-        self.model().valid().agent
+    /// The current AGTRL agent network (no autodiff), for evaluation; `None` for the
+    /// recurrent agent (see [`Self::actor`]).
+    pub fn policy(&self) -> Option<Policy> {
+        self.model().valid().agent.agtrl
+    }
+
+    /// The current agent network as a greedy evaluation actor.
+    pub fn actor(&self) -> Actor {
+        let a = self.model().valid().agent;
+        match (a.agtrl, a.rnn) {
+            (Some(p), _) => Actor::Policy(Box::new(p)),
+            (None, Some(r)) => Actor::rnn(r, self.rnn_cfg.clone()),
+            (None, None) => unreachable!("Vd builds one agent network"),
+        }
+    }
+
+    /// Width of the agent embedding the mixer sees.
+    fn agent_hidden(&self) -> usize {
+        match self.cfg.agent {
+            AgentKind::Agtrl => self.policy_cfg.hidden,
+            AgentKind::Rnn => self.cfg.rnn_hidden,
+        }
     }
 
     /// The trainer state.
@@ -511,20 +657,20 @@ impl Vd {
         let tt = l + 1;
         let model = self.model().valid();
         let inner = self.device.clone().inner();
-        let dims = crate::data::Dims {
-            rows: sh.rows,
-            feat: sh.feat,
-            actions: a,
-            critic: 0,
-            agents: n,
-        };
-        let (o, al) = obs_tensors(ep.rows.clone(), ep.allow.clone(), tt * n, &dims, &inner);
-        let (q, h) = agent_forward(&model.agent, &self.policy_cfg, o, al, &[]);
+        let (q, h) = model.agent.episodes(
+            &self.policy_cfg,
+            &sh,
+            ep.rows.clone(),
+            ep.allow.clone(),
+            (1, tt),
+            &inner,
+            &[],
+        );
         let q = to_vec(q);
         let chosen: Vec<f32> = (0..l * n)
             .map(|k| q[k * a + ep.actions[k] as usize])
             .collect();
-        let hd = self.policy_cfg.hidden;
+        let hd = self.agent_hidden();
         let h_now: Tensor<3> = h.reshape([tt, n, hd]).narrow(0, 0, l);
         let st =
             Tensor::<2>::from_data(TensorData::new(ep.state[..l * s].to_vec(), [l, s]), &inner);
@@ -560,7 +706,8 @@ impl Vd {
         let b = self.envs.batch();
         let n_envs = self.envs.len();
         let s_dim = self.shape.state;
-        let agent = self.model().valid().agent;
+        let mut actor = self.actor();
+        actor.set_hidden(std::mem::take(&mut self.state.hidden));
         let inner = self.device.clone().inner();
         let mut rng = SplitMix::new(self.state.act_rng);
         let mut obs = ObsBatch::default();
@@ -577,8 +724,7 @@ impl Vd {
             }
             stats.t_env += t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
-            let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, &d, &inner);
-            let q = to_vec(agent.forward(o, a));
+            let q = actor.q_values(&obs, &d, &inner);
             stats.t_rollout_fwd += t1.elapsed().as_secs_f64();
             let eps = Self::epsilon(&self.cfg, self.state.env_steps);
             let mut actions = Vec::with_capacity(b);
@@ -621,15 +767,18 @@ impl Vd {
                     next.seed = seed;
                     done_eps.push(std::mem::replace(&mut self.current[e], next));
                     self.envs.reset(e, seed);
+                    actor.reset_copy(e, n);
                     self.state.episodes[e] = k + 1;
                 }
             }
             stats.t_env += t2.elapsed().as_secs_f64();
-            if self.calib.len() < 256 && self.policy_cfg.graph {
+            if self.calib.len() < 256 && self.policy_cfg.graph && self.cfg.agent == AgentKind::Agtrl
+            {
                 self.calib.push(sample_row(&obs, &d, self.calib.len() % b));
             }
         }
         self.state.act_rng = rng.next_u64();
+        self.state.hidden = actor.take_hidden();
         stats.episodes = done_eps.len();
         stats.mean_return = ret_sum / done_eps.len().max(1) as f64;
         stats.success = if n_succ > 0 {
@@ -669,19 +818,12 @@ impl Vd {
             st_next.extend_from_slice(&e.state[s..]);
             acts.extend(e.actions.iter().map(|&x| x as i64));
         }
-        let dims = crate::data::Dims {
-            rows: r,
-            feat: dd,
-            actions: a,
-            critic: 0,
-            agents: n,
-        };
         let dev = self.device.clone();
         let inner = dev.clone().inner();
-        let h = self.policy_cfg.hidden;
-        // Dropout masks (host RNG, so the run stays deterministic).
+        let h = self.agent_hidden();
+        // Dropout masks of the AGTRL agent (host RNG, so the run stays deterministic).
         let p = self.cfg.dropout;
-        let drop: Vec<Tensor<3>> = if p > 0.0 {
+        let drop: Vec<Tensor<3>> = if p > 0.0 && self.cfg.agent == AgentKind::Agtrl {
             let keep = 1.0 / (1.0 - p);
             (0..self.policy_cfg.layers + 1)
                 .map(|_| {
@@ -695,13 +837,22 @@ impl Vd {
             Vec::new()
         };
         // Target network: Q and row-0 embeddings at every slot.
-        let (o_in, a_in) = obs_tensors(rows.clone(), allow.clone(), mb, &dims, &inner);
-        let (qt, ht) = agent_forward(&self.target.agent, &self.policy_cfg, o_in, a_in, &[]);
+        let (qt, ht) = self.target.agent.episodes(
+            &self.policy_cfg,
+            &sh,
+            rows.clone(),
+            allow.clone(),
+            (bsz, tt),
+            &inner,
+            &[],
+        );
         let qt = to_vec(qt);
         // Online network (autodiff, dropout).
         let model = self.model.take().expect("model present");
-        let (o, al) = obs_tensors(rows, allow, mb, &dims, &dev);
-        let (q_all, h_all) = agent_forward(&model.agent, &self.policy_cfg, o, al, &drop);
+        let (q_all, h_all) =
+            model
+                .agent
+                .episodes(&self.policy_cfg, &sh, rows, allow, (bsz, tt), &dev, &drop);
         let q_host = to_vec(q_all.clone().inner());
         // Double Q: the online network picks a* at t+1, the target network values it.
         let mut q_next = vec![0.0f32; bsz * l * n];
@@ -900,6 +1051,15 @@ impl Learner for Vd {
 
     fn policy_tensors(&self) -> Vec<NamedTensor> {
         self.model().agent.to_tensors(&self.policy_cfg)
+    }
+
+    fn model_metadata(&self) -> Option<(String, String)> {
+        (self.cfg.agent == AgentKind::Rnn).then(|| {
+            (
+                RNN_CONFIG_KEY.to_string(),
+                serde_json::to_string(&self.rnn_cfg).unwrap_or_default(),
+            )
+        })
     }
 
     fn checkpoint(&self) -> Result<Checkpoint, TrainError> {

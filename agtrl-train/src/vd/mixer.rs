@@ -42,6 +42,8 @@ pub enum MixerKind {
     /// The paper's transformer mixer (Fig. 2), TransfQMIX-style.
     #[default]
     Transformer,
+    /// VDN (Sunehag et al. 2018): `Q_tot = Σ_i Q_i`, no parameters.
+    Vdn,
 }
 
 impl MixerKind {
@@ -50,7 +52,10 @@ impl MixerKind {
         match s {
             "qmix" => Ok(MixerKind::Qmix),
             "transformer" => Ok(MixerKind::Transformer),
-            _ => Err(format!("unknown mixer `{s}`; valid: qmix, transformer")),
+            "vdn" => Ok(MixerKind::Vdn),
+            _ => Err(format!(
+                "unknown mixer `{s}`; valid: qmix, transformer, vdn"
+            )),
         }
     }
 }
@@ -118,6 +123,7 @@ pub fn mixer_names(cfg: &MixerConfig) -> Vec<(String, Vec<usize>)> {
         out.push((format!("mixer.{name}.bias"), vec![o]));
     };
     match cfg.kind {
+        MixerKind::Vdn => {}
         MixerKind::Qmix => {
             lin("hyper_w1.0", he, s);
             lin("hyper_w1.2", n * e, he);
@@ -255,7 +261,8 @@ impl TransformerMixer {
     }
 }
 
-/// One of the mixers (exactly one field is `Some`).
+/// One of the mixers: QMIX or the transformer mixer when that field is `Some`, VDN's
+/// parameter-free sum when both are `None`.
 #[derive(Module, Debug)]
 pub struct Mixer {
     /// QMIX, when selected.
@@ -271,7 +278,10 @@ impl Mixer {
         match (&self.qmix, &self.transformer) {
             (Some(m), _) => m.forward(q, state),
             (None, Some(m)) => m.forward(q, state, h),
-            (None, None) => unreachable!("Mixer::from_tensors always builds one mixer"),
+            (None, None) => {
+                let [m, _] = q.dims();
+                q.sum_dim(1).reshape([m])
+            }
         }
     }
 
@@ -291,12 +301,17 @@ impl Mixer {
             }
         }
         let src = Src {
+            scope: "mixer.",
             tensors,
             names: &names,
             id_base,
             device,
         };
         Ok(match cfg.kind {
+            MixerKind::Vdn => Mixer {
+                qmix: None,
+                transformer: None,
+            },
             MixerKind::Qmix => Mixer {
                 qmix: Some(Qmix {
                     hyper_w1: vec![src.dense("hyper_w1.0")?, src.dense("hyper_w1.2")?],
@@ -385,11 +400,14 @@ fn push(out: &mut Vec<NamedTensor>, name: &str, d: &Dense) {
     );
 }
 
-struct Src<'a> {
-    tensors: &'a [NamedTensor],
-    names: &'a [(String, Vec<usize>)],
-    id_base: u64,
-    device: &'a Device,
+/// Reads named tensors `{scope}{layer}.weight|bias` into burn layers with fixed
+/// parameter ids (`id_base + index` in `names` order).
+pub(crate) struct Src<'a> {
+    pub(crate) scope: &'static str,
+    pub(crate) tensors: &'a [NamedTensor],
+    pub(crate) names: &'a [(String, Vec<usize>)],
+    pub(crate) id_base: u64,
+    pub(crate) device: &'a Device,
 }
 
 impl Src<'_> {
@@ -429,14 +447,14 @@ impl Src<'_> {
         Param::from_mapped_value(ParamId::from(id), value, mapper)
     }
 
-    fn dense(&self, prefix: &str) -> Result<Dense, BuildError> {
+    pub(crate) fn dense(&self, prefix: &str) -> Result<Dense, BuildError> {
         self.dense_named(
-            &format!("mixer.{prefix}.weight"),
-            &format!("mixer.{prefix}.bias"),
+            &format!("{}{prefix}.weight", self.scope),
+            &format!("{}{prefix}.bias", self.scope),
         )
     }
 
-    fn dense_named(&self, w: &str, b: &str) -> Result<Dense, BuildError> {
+    pub(crate) fn dense_named(&self, w: &str, b: &str) -> Result<Dense, BuildError> {
         let (wt, shape, wid) = self.get(w)?;
         let (d_out, d_in) = (shape[0], shape[1]);
         let (bt, _, bid) = self.get(b)?;

@@ -1,0 +1,203 @@
+//! Every value-decomposition `--algo` end to end on a tiny Spread run: it trains, a run
+//! stopped half way and resumed ends with the same model and metrics as the uninterrupted
+//! one, and `agtrl eval` evaluates its model; `--dry-run` prints every learner's cost.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn agtrl(args: &[&str], out: Option<&Path>) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_agtrl"));
+    c.args(args);
+    if let Some(o) = out {
+        c.arg("--out").arg(o);
+    }
+    c.output().expect("agtrl runs")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn metrics_without_time(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i] != "wall_s" && !header[i].starts_with("t_"))
+        .collect();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
+        })
+        .collect()
+}
+
+fn tiny_run(algo: &str) {
+    let base = std::env::temp_dir().join(format!("agtrl-vd-{algo}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let args = |extra: &[&'static str]| -> Vec<&'static str> {
+        let mut v = vec![
+            "train",
+            "--env",
+            "spread",
+            "--steps",
+            "300",
+            "--seed",
+            "3",
+            "--eval-episodes",
+            "3",
+            "--quiet",
+            "--n-envs",
+            "2",
+            "--episodes-per-update",
+            "2",
+            "--batch-episodes",
+            "2",
+            "--buffer-episodes",
+            "6",
+            "--target-every-episodes",
+            "4",
+            "--checkpoint-every",
+            "2",
+        ];
+        v.extend_from_slice(extra);
+        v
+    };
+    let (a, c) = (base.join("a"), base.join("c"));
+    let algo_s: &'static str = Box::leak(algo.to_string().into_boxed_str());
+    ok(&agtrl(&args(&["--algo", algo_s]), Some(&a)));
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["algo"], algo, "config.json names the algo");
+    assert_eq!(
+        metrics_without_time(&a).len(),
+        6,
+        "{algo}: 6 updates of 50 steps"
+    );
+    // Interrupted after 3 updates, resumed: bit for bit the uninterrupted run.
+    ok(&agtrl(
+        &args(&["--algo", algo_s, "--max-updates", "3"]),
+        Some(&c),
+    ));
+    ok(&agtrl(&args(&["--algo", algo_s, "--resume"]), Some(&c)));
+    assert_eq!(
+        std::fs::read(c.join("model.safetensors")).unwrap(),
+        std::fs::read(a.join("model.safetensors")).unwrap(),
+        "{algo}: the resumed run differs from the uninterrupted one"
+    );
+    assert_eq!(metrics_without_time(&c), metrics_without_time(&a), "{algo}");
+    // The same `agtrl eval` evaluates it.
+    let report = a.join("e.json");
+    let o = agtrl(
+        &[
+            "eval",
+            "--run",
+            a.to_str().unwrap(),
+            "--episodes",
+            "4",
+            "--json",
+            report.to_str().unwrap(),
+        ],
+        None,
+    );
+    ok(&o);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["episodes"], 4, "{algo}");
+    assert!(r["mean_return"].as_f64().unwrap().is_finite(), "{algo}");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn qmix_trains_resumes_and_evaluates() {
+    tiny_run("qmix");
+}
+
+#[test]
+fn vdn_trains_resumes_and_evaluates() {
+    tiny_run("vdn");
+}
+
+#[test]
+fn agtrl_vd_trains_resumes_and_evaluates() {
+    tiny_run("agtrl-vd");
+}
+
+#[test]
+fn agtrl_qmix_trains_resumes_and_evaluates() {
+    tiny_run("agtrl-qmix");
+}
+
+#[test]
+fn recurrent_model_is_not_an_agtrl_policy() {
+    let dir = std::env::temp_dir().join(format!("agtrl-vd-rnnfile-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    ok(&agtrl(
+        &[
+            "train",
+            "--env",
+            "spread",
+            "--algo",
+            "qmix",
+            "--steps",
+            "100",
+            "--seed",
+            "1",
+            "--eval-episodes",
+            "0",
+            "--quiet",
+            "--n-envs",
+            "2",
+            "--episodes-per-update",
+            "2",
+            "--batch-episodes",
+            "2",
+        ],
+        Some(&dir),
+    ));
+    let (tensors, meta) =
+        agtrl_train::store::load_tensors(&dir.join("model.safetensors")).expect("model file");
+    assert!(meta.contains_key(agtrl_train::vd::RNN_CONFIG_KEY));
+    assert!(!meta.contains_key(agtrl_train::store::CONFIG_KEY));
+    assert!(tensors.iter().any(|t| t.name == "rnn.weight_hh"));
+    // Loading it as an AGTRL policy is a clear error.
+    assert!(agtrl_train::store::load_policy(&dir.join("model.safetensors"), 0).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn dry_run_prints_every_learner() {
+    let out = ok(&agtrl(&["train", "--env", "spread", "--dry-run"], None));
+    for algo in ["ppo", "qmix", "vdn", "agtrl-vd", "agtrl-qmix"] {
+        assert!(
+            out.lines()
+                .any(|l| l.split_whitespace().next() == Some(algo)),
+            "{algo} missing from\n{out}"
+        );
+    }
+    // qmix's GRU agent on Spread N = 3 (mpe2's flat obs: vel 2 + pos 2 + 3 landmarks · 2 +
+    // 2 others · 2 + 2 comm · 2 = 18, + 3 ids; hidden 64; 5 actions):
+    // fc1 21·64+64 = 1 408, GRU 2·(3·64·64+3·64) = 24 960, fc2 64·5+5 = 325 → 26 693.
+    let qmix = out
+        .lines()
+        .find(|l| l.starts_with("qmix "))
+        .expect("qmix row");
+    let cols: Vec<&str> = qmix.split_whitespace().collect();
+    assert_eq!(cols[1], "26693", "{qmix}");
+    // FLOPs per agent step: 2 · (21·64 + 2·3·64·64 + 64·5) = 2 · 26 240.
+    assert_eq!(cols[2], "52480", "{qmix}");
+    // No run folder is needed or written.
+    let bad = agtrl(
+        &["train", "--env", "spread", "--algo", "dqn", "--dry-run"],
+        None,
+    );
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("agtrl-vd"));
+}
