@@ -208,3 +208,43 @@ fn gru_agent_matches_numpy_grucell() {
         close(&got.data, &want.data, &want.name);
     }
 }
+
+#[test]
+fn global_gradient_clip_scales_all_parameters_together() {
+    use agtrl_train::model::Dense;
+    use burn::module::Param;
+    use burn::optim::GradientsParams;
+    let dev = agtrl_train::backend::device().autodiff();
+    let d = Dense {
+        weight: Param::from_tensor(Tensor::<2>::from_data(
+            TensorData::new(vec![0.5f32, -1.0], [2, 1]),
+            &dev,
+        )),
+        bias: Param::from_tensor(Tensor::<1>::from_data(
+            TensorData::new(vec![0.0f32], [1]),
+            &dev,
+        )),
+    };
+    // loss = sum(x·W + b) with x = [3, 4]: dL/dW = [3, 4], dL/db = 1, global norm √26.
+    let x = Tensor::<2>::from_data(TensorData::new(vec![3.0f32, 4.0], [1, 2]), &dev);
+    let loss = d.forward(x).sum();
+    let mut grads = GradientsParams::from_grads(loss.backward(), &d);
+    let norm = agtrl_train::vd::clip_global_norm(&d, &mut grads, 1.0);
+    assert!((norm - 26f64.sqrt()).abs() < 1e-5, "{norm}");
+    let s = 1.0 / 26f32.sqrt();
+    let gw = agtrl_train::data::to_vec(grads.get::<2>(d.weight.id).expect("weight grad"));
+    let gb = agtrl_train::data::to_vec(grads.get::<1>(d.bias.id).expect("bias grad"));
+    close(&gw, &[3.0 * s, 4.0 * s], "clipped weight grad");
+    close(&gb, &[s], "clipped bias grad");
+    // Under the limit: unchanged.
+    let loss = d
+        .forward(Tensor::<2>::from_data(
+            TensorData::new(vec![3.0f32, 4.0], [1, 2]),
+            &dev,
+        ))
+        .sum();
+    let mut grads = GradientsParams::from_grads(loss.backward(), &d);
+    agtrl_train::vd::clip_global_norm(&d, &mut grads, 100.0);
+    let gw = agtrl_train::data::to_vec(grads.get::<2>(d.weight.id).expect("weight grad"));
+    close(&gw, &[3.0, 4.0], "unclipped weight grad");
+}

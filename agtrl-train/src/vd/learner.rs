@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use burn::grad_clipping::GradientClippingConfig;
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::relu;
@@ -289,11 +289,48 @@ fn make_optim(cfg: &VdConfig) -> ModuleOptimizer {
     if cfg.weight_decay > 0.0 {
         adam = adam.with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)));
     }
-    if cfg.max_grad_norm > 0.0 {
+    if cfg.max_grad_norm > 0.0 && !cfg.global_grad_clip {
         adam =
             adam.with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.max_grad_norm as f32)));
     }
     adam.init()
+}
+
+/// Scales `grads` so that their global L2 norm over `module`'s parameters is at most
+/// `max_norm` (PyTorch's `clip_grad_norm_`, as pymarl2's learners call it); returns the norm
+/// before clipping.
+pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> f64 {
+    struct SumSq<'a> {
+        grads: &'a GradientsParams,
+        sum: f64,
+    }
+    impl ModuleVisitor for SumSq<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.get::<D>(param.id) {
+                let s: f32 = g.powi_scalar(2).sum().into_scalar();
+                self.sum += s as f64;
+            }
+        }
+    }
+    struct Scale<'a> {
+        grads: &'a mut GradientsParams,
+        by: f32,
+    }
+    impl ModuleVisitor for Scale<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(param.id) {
+                self.grads.register(param.id, g * self.by);
+            }
+        }
+    }
+    let mut acc = SumSq { grads, sum: 0.0 };
+    module.visit(&mut acc);
+    let norm = acc.sum.sqrt();
+    if norm > max_norm {
+        let by = (max_norm / (norm + 1e-6)) as f32;
+        module.visit(&mut Scale { grads, by });
+    }
+    norm
 }
 
 fn build(
@@ -912,7 +949,10 @@ impl Vd {
         let loss = ((qtot - y).powi_scalar(2) * mask_t).sum() / n_filled;
         let t1 = Instant::now();
         stats.t_train_fwd += (t1 - t0).as_secs_f64();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+        if self.cfg.global_grad_clip && self.cfg.max_grad_norm > 0.0 {
+            clip_global_norm(&model, &mut grads, self.cfg.max_grad_norm);
+        }
         self.model = Some(self.optim.step(self.cfg.lr, model, grads));
         stats.t_backward += t1.elapsed().as_secs_f64();
         let lv: f32 = loss.into_scalar();

@@ -56,7 +56,7 @@ use std::path::Path;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-pub use learner::{Vd, VdModel, VdState, agent_forward, lambda_returns};
+pub use learner::{Vd, VdModel, VdState, agent_forward, clip_global_norm, lambda_returns};
 pub use mixer::{Mixer, MixerConfig, MixerKind, Qmix, TransformerMixer};
 pub use replay::{Episode, EpisodeBuffer, EpisodeShape, ReplayError};
 pub use rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig};
@@ -106,8 +106,12 @@ pub struct VdConfig {
     pub episodes_per_update: usize,
     /// Gradient steps per update.
     pub train_steps_per_update: usize,
-    /// Per-parameter gradient norm clip (0 = off).
+    /// Gradient norm clip (0 = off): per parameter (burn's clip), or over all parameters
+    /// together with [`Self::global_grad_clip`].
     pub max_grad_norm: f64,
+    /// Clip the global gradient norm (PyTorch's `clip_grad_norm_`, pymarl2's) instead of
+    /// each parameter's.
+    pub global_grad_clip: bool,
     /// Mixing embedding E (QMIX `mixing_embed_dim`, transformer-mixer token width).
     pub mixer_embed: usize,
     /// QMIX hypernetwork hidden width.
@@ -143,6 +147,7 @@ impl Default for VdConfig {
             episodes_per_update: 8,
             train_steps_per_update: 1,
             max_grad_norm: 10.0,
+            global_grad_clip: false,
             mixer_embed: 32,
             hypernet_embed: 32,
             mixer_heads: 4,
@@ -170,6 +175,7 @@ impl VdConfig {
         let rnn = VdConfig {
             agent: AgentKind::Rnn,
             dropout: 0.0,
+            global_grad_clip: true,
             hypernet_embed: 64,
             ..base.clone()
         };
