@@ -1,10 +1,21 @@
-//! Value decomposition: the AGTRL agent network as a per-agent Q network, mixed into a
-//! team value `Q_tot` by a monotonic mixer — QMIX's hypernetwork or the paper's transformer
-//! mixer (Fig. 2) — and trained off-policy from an episode replay buffer.
+//! Value decomposition: a parameter-shared per-agent Q network, mixed into a team value
+//! `Q_tot` by a monotonic (or additive) mixer and trained off-policy from an episode replay
+//! buffer. One `agtrl train --algo` each ([`crate::config::Algo`], defaults
+//! [`VdConfig::for_algo`]):
 //!
-//! `agtrl train --env spread --algo vd` (transformer mixer) or `--algo vd:qmix` runs it
-//! in the same run folder layout as PPO (config, metrics, checkpoints, `model.safetensors`
-//! = the agent network, exportable by agtrl-export).
+//! - `qmix`: pymarl2's GRU agent ([`rnn`]) + QMIX's hypernetwork mixer ([`Qmix`]);
+//! - `vdn`: the same agent + `Q_tot = Σ Q_i` ([`MixerKind::Vdn`]);
+//! - `agtrl-vd` (aliases `vd`, `vd:transformer`): the AGTRL graph-transformer network + the
+//!   paper's transformer mixer (Fig. 2, [`TransformerMixer`]);
+//! - `agtrl-qmix` (alias `vd:qmix`): the AGTRL network + the QMIX mixer.
+//!
+//! QPLEX, UPDeT, TransfQMix and QTRAN are not implemented.
+//!
+//! Runs use PPO's run folder layout (config, metrics, checkpoints, `model.safetensors` = the
+//! agent network). The AGTRL agent's model file is a plain AGTRL policy that agtrl-export
+//! exports; the GRU agent's carries [`RNN_CONFIG_KEY`] instead and stays on the host
+//! (`agtrl eval` runs it; agtrl-export refuses it by name). [`cost`] counts every learner's
+//! parameters and FLOPs (`agtrl train --dry-run`).
 //!
 //! ```
 //! use agtrl_train::vd::{MixerKind, VdConfig};
@@ -16,7 +27,9 @@
 //! ```
 //!
 //! # The algorithm
-//! - Acting: `n_envs` environment copies step in index order; each agent takes a uniformly
+//! - Acting: `n_envs` environment copies step in index order, all agents of all copies in one
+//!   forward (the GRU agent carries its hidden state, zeroed at each episode start); each
+//!   agent takes a uniformly
 //!   random available action with probability ε (linear 1.0 → 0.05 over the first 100k
 //!   environment steps, counted over all copies as pymarl counts `t_env`), else its greedy
 //!   available action. A finished episode (with the observation after its last step) goes
@@ -29,13 +42,16 @@
 //!   `ā = argmax_a Q(o_{t+1}, a)` over available actions and the *target* agent network and
 //!   target mixer value it. `terminated` is the environment's own status: a truncated
 //!   episode (time limit) bootstraps from the observation after its last step, a terminated
-//!   one doesn't. Loss: masked mean squared TD error over the real (unpadded) steps. Adam
-//!   (lr 1e-3, weight decay 1e-8, burn's per-parameter gradient-norm clip 10). The target
-//!   networks are copied every 200 finished episodes.
+//!   one doesn't. The GRU agent is unrolled over each whole episode from a zero hidden state.
+//!   Loss: masked mean squared TD error over the real (unpadded) steps. Adam (lr 1e-3,
+//!   weight decay 1e-8, gradient-norm clip 10: global, as pymarl2's `clip_grad_norm_`, for
+//!   the GRU agents; burn's per-parameter clip for the AGTRL agents). The target networks
+//!   are copied every 200 finished episodes.
 //! - The transformer mixer reads the agents' row-0 hidden states *detached*: the agent
 //!   network is trained only through its Q values, as a decentralised actor must be.
-//! - Dropout 0.01 (Table 3) on the agent network's activations after the embedding and
-//!   after each block, training forward only, masks drawn from the run's host RNG.
+//! - Dropout 0.01 (Table 3, AGTRL agent only) on the agent network's activations after the
+//!   embedding and after each block, training forward only, masks drawn from the run's host
+//!   RNG.
 //! - Determinism: all randomness (weights, resets, ε-greedy, batches, dropout) comes from
 //!   `SplitMix` streams of the run seed, so the same seed gives the same run bit for bit
 //!   (tested on a tiny run).
@@ -387,9 +403,9 @@ pub fn dry_run(cfg: &TrainConfig) -> anyhow::Result<Vec<cost::Cost>> {
         .collect()
 }
 
-/// `agtrl train --algo vd[:qmix|:transformer]`: the same run folder, progress bar, metrics,
+/// `agtrl train --algo qmix|vdn|agtrl-vd|agtrl-qmix`: the same run folder, progress bar, metrics,
 /// checkpoints, final model and greedy evaluation as PPO's `cli::train`, with the
-/// hyperparameters of `cfg.vd` (the mixer `--algo` names wins over `cfg.vd.mixer`).
+/// hyperparameters of `cfg.vd` (the agent and mixer `--algo` names win over `cfg.vd`'s).
 /// `max_updates` / `time_limit_min` stop early as for PPO.
 pub fn cli_train(
     cfg: &TrainConfig,
