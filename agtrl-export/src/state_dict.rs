@@ -283,3 +283,26 @@ pub fn check_run_config(json: &str, config: &ModelConfig) -> Result<(), ImportEr
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file_with_metadata(key: &str) -> Vec<u8> {
+        let data: Vec<u8> = [1.0f32, 2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2], &data)
+            .expect("view");
+        let meta = std::collections::HashMap::from([(key.to_string(), "{}".to_string())]);
+        safetensors::tensor::serialize([("fc1.bias", view)], Some(meta)).expect("serialize")
+    }
+
+    #[test]
+    fn recurrent_agent_is_refused_by_name() {
+        let err = StateDict::from_safetensors(&file_with_metadata(RNN_AGENT_KEY)).unwrap_err();
+        assert!(matches!(err, ImportError::RecurrentAgent), "{err}");
+        assert!(err.to_string().contains("host only"), "{err}");
+        // A file with neither key is the generic missing-config error.
+        let err = StateDict::from_safetensors(&file_with_metadata("other")).unwrap_err();
+        assert!(matches!(err, ImportError::MissingConfig), "{err}");
+    }
+}
