@@ -2,6 +2,9 @@
 //! stopped half way and resumed ends with the same model and metrics as the uninterrupted
 //! one, and `agtrl eval` evaluates its model; `--dry-run` prints every learner's cost.
 
+mod common;
+use common::metrics_without_time;
+
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -22,21 +25,6 @@ fn ok(o: &Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     );
     String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn metrics_without_time(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|&i| header[i] != "wall_s" && !header[i].starts_with("t_"))
-        .collect();
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
-        })
-        .collect()
 }
 
 fn tiny_run(algo: &str) {

@@ -2,6 +2,9 @@
 //! gives the same run bit for bit, checkpoints restore it, and `agtrl train --algo vd`
 //! writes a run folder whose model loads.
 
+mod common;
+use common::metrics_without_time;
+
 use agtrl_train::config::{Algo, TrainConfig};
 use agtrl_train::inference::{EvalOverrides, build_envs};
 use agtrl_train::model::{Attention, Policy, PolicyConfig, SplitMix, init_tensors, param_names};
@@ -353,20 +356,6 @@ fn narrow_reshape_gather_pick_the_slots_the_learner_means() {
 }
 
 /// `metrics.csv` without its wall-clock columns.
-fn metrics_without_time(dir: &std::path::Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|&i| header[i] != "wall_s" && !header[i].starts_with("t_"))
-        .collect();
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
-        })
-        .collect()
-}
 
 #[test]
 fn cli_vd_flags_land_in_config_and_resume_is_exact() {
