@@ -4,12 +4,13 @@ use std::path::Path;
 
 use agtrl_env::{EnvOptions, MultiAgentEnv, ObsView, make_env};
 use anyhow::Context;
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Ablation, TrainConfig};
-use crate::data::{EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
+use crate::data::{Dims, EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
 use crate::model::Policy;
+use crate::vd::rnn::{RnnAgent, RnnConfig, with_agent_ids};
 
 pub use agtrl_env::eval::EvalMetrics;
 
@@ -75,7 +76,7 @@ pub fn build_envs(
         }
         envs.push(e);
     }
-    EnvBatch::new(envs, !cfg.has(Ablation::NoGraph))
+    EnvBatch::new(envs, !cfg.has(Ablation::NoGraph) && !cfg.algo.flat_obs())
 }
 
 /// How evaluation episode k is reset.
@@ -96,6 +97,86 @@ impl EpisodeSeeds {
         match self {
             EpisodeSeeds::Derived(s) => agtrl_env::eval::episode_seed(s, k),
             EpisodeSeeds::Consecutive(start) => start.wrapping_add(k),
+        }
+    }
+}
+
+/// A greedy actor: the network whose argmax Q over available actions an agent plays.
+#[derive(Clone, Debug)]
+pub enum Actor {
+    /// The AGTRL network (stateless), on entity rows or the flat vector.
+    Policy(Box<Policy>),
+    /// pymarl2's GRU agent on the flat observation ++ agent id; carries each agent's hidden
+    /// state from step to step.
+    Rnn {
+        /// The network.
+        agent: Box<RnnAgent>,
+        /// Its sizes.
+        cfg: RnnConfig,
+        /// Hidden state `[B, H]` (zeros at an episode's start).
+        hidden: Vec<f32>,
+    },
+}
+
+impl Actor {
+    /// A recurrent actor with zero hidden state.
+    pub fn rnn(agent: RnnAgent, cfg: RnnConfig) -> Self {
+        Actor::Rnn {
+            agent: Box::new(agent),
+            cfg,
+            hidden: Vec::new(),
+        }
+    }
+
+    /// Q values `[B, A]` (row-major) for one step's observations; a recurrent actor
+    /// advances its hidden state.
+    pub fn q_values(&mut self, obs: &ObsBatch, d: &Dims, device: &Device) -> Vec<f32> {
+        let b = obs.avail.len() / d.actions.max(1);
+        match self {
+            Actor::Policy(p) => {
+                let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, d, device);
+                to_vec(p.forward(o, a))
+            }
+            Actor::Rnn { agent, cfg, hidden } => {
+                let hd = cfg.hidden;
+                if hidden.len() != b * hd {
+                    *hidden = vec![0.0; b * hd];
+                }
+                let x = with_agent_ids(&obs.rows, d.rows * d.feat, d.agents);
+                let x = Tensor::<2>::from_data(TensorData::new(x, [b, cfg.input_dim()]), device);
+                let h = Tensor::<2>::from_data(
+                    TensorData::new(std::mem::take(hidden), [b, hd]),
+                    device,
+                );
+                let (q, h) = agent.step(x, h);
+                *hidden = to_vec(h);
+                to_vec(q)
+            }
+        }
+    }
+
+    /// Environment copy `copy` starts a new episode: zero its agents' hidden state.
+    pub fn reset_copy(&mut self, copy: usize, agents: usize) {
+        if let Actor::Rnn { cfg, hidden, .. } = self {
+            let hd = cfg.hidden;
+            let lo = (copy * agents * hd).min(hidden.len());
+            let hi = ((copy + 1) * agents * hd).min(hidden.len());
+            hidden[lo..hi].fill(0.0);
+        }
+    }
+
+    /// Sets the recurrent hidden state (ignored by a stateless actor).
+    pub fn set_hidden(&mut self, h: Vec<f32>) {
+        if let Actor::Rnn { hidden, .. } = self {
+            *hidden = h;
+        }
+    }
+
+    /// Takes the recurrent hidden state out (empty for a stateless actor).
+    pub fn take_hidden(&mut self) -> Vec<f32> {
+        match self {
+            Actor::Rnn { hidden, .. } => std::mem::take(hidden),
+            Actor::Policy(_) => Vec::new(),
         }
     }
 }
@@ -121,7 +202,21 @@ pub fn evaluate_seeded(
     seeds: EpisodeSeeds,
     device: &Device,
 ) -> Result<EvalMetrics, agtrl_env::EnvError> {
+    let mut actor = Actor::Policy(Box::new(policy.clone()));
+    evaluate_actor(&mut actor, envs, episodes, seeds, device)
+}
+
+/// [`evaluate_seeded`] for any [`Actor`] (a recurrent one's hidden state restarts with
+/// every episode).
+pub fn evaluate_actor(
+    actor: &mut Actor,
+    envs: &mut EnvBatch,
+    episodes: usize,
+    seeds: EpisodeSeeds,
+    device: &Device,
+) -> Result<EvalMetrics, agtrl_env::EnvError> {
     let d = envs.dims;
+    actor.set_hidden(Vec::new());
     let n_envs = envs.len();
     let mut next = 0usize;
     // `running[e]`: the episode index copy `e` plays, if any.
@@ -139,8 +234,7 @@ pub fn evaluate_seeded(
     while running.iter().any(Option::is_some) {
         envs.observe(&mut obs)?;
         let b = envs.batch();
-        let (o, a) = obs_tensors(obs.rows.clone(), obs.allow.clone(), b, &d, device);
-        let q = to_vec(policy.forward(o, a));
+        let q = actor.q_values(&obs, &d, device);
         let mut actions = vec![0usize; b];
         for (i, act) in actions.iter_mut().enumerate() {
             let (qs, av) = (
@@ -172,6 +266,7 @@ pub fn evaluate_seeded(
             } else {
                 envs.reset(e, seeds.seed(u64::MAX));
             }
+            actor.reset_copy(e, d.agents);
         }
     }
     let finished: Vec<agtrl_env::EpisodeMetrics> = finished.into_iter().flatten().collect();

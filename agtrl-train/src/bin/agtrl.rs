@@ -151,9 +151,10 @@ struct TrainArgs {
     /// Environment: spread, tag or smac:<scenario>.
     #[arg(long)]
     env: String,
-    /// Learner.
-    #[arg(long, default_value = "ppo", value_parser = ["ppo", "vd", "vd:qmix", "vd:transformer"])]
-    algo: String,
+    /// Learner: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases vd, vd:transformer = agtrl-vd;
+    /// vd:qmix = agtrl-qmix).
+    #[arg(long, default_value = "ppo", value_parser = agtrl_train::config::Algo::parse)]
+    algo: agtrl_train::config::Algo,
     /// Ablations (repeatable): no-graph, no-transformer, no-ag-in, no-is-ag, no-dynamic, no-adaptive.
     #[arg(long, value_parser = parse_ablation)]
     ablation: Vec<agtrl_train::config::Ablation>,
@@ -167,11 +168,15 @@ struct TrainArgs {
     #[arg(long, default_value_t = 42)]
     seed: u64,
     /// Run folder.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "dry_run")]
+    out: Option<PathBuf>,
     /// Continue the run in --out from its checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Print every learner's parameters and FLOPs per forward on this environment (counted
+    /// from the layer shapes) and exit without training.
+    #[arg(long)]
+    dry_run: bool,
     /// Learning rate.
     #[arg(long)]
     lr: Option<f64>,
@@ -323,12 +328,11 @@ struct EvalArgs {
 }
 
 /// The error for a flag that belonged to agtrl's former SMAC simulator.
-fn removed_smac_flag(flag: &str) -> ExitCode {
-    eprintln!(
-        "error: {flag} was removed: smac:<map> runs SMAX's rules against SMAX's heuristic \
+fn removed_smac_flag(flag: &str) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "{flag} was removed: smac:<map> runs SMAX's rules against SMAX's heuristic \
          enemy (see agtrl-env's SMAC.md)"
-    );
-    ExitCode::FAILURE
+    )
 }
 
 fn parse_ablation(s: &str) -> Result<agtrl_train::config::Ablation, String> {
@@ -351,12 +355,13 @@ fn main() -> ExitCode {
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
         Cmd::Train(a) => {
+            let out = a.out.clone().unwrap_or_default();
             let mut cfg = agtrl_train::config::TrainConfig::new(
                 &a.env,
                 a.steps.unwrap_or_else(|| {
                     // `--resume` without `--steps` keeps the run's own target.
                     a.resume
-                        .then(|| agtrl_train::run::load_config(&a.out).ok())
+                        .then(|| agtrl_train::run::load_config(&out).ok())
                         .flatten()
                         .map(|c| c.steps)
                         .unwrap_or_else(|| agtrl_train::config::TrainConfig::default_steps(&a.env))
@@ -414,20 +419,19 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             if let Some(v) = a.truncation {
                 p.truncation = v;
             }
-            if cfg.algo.starts_with("vd") {
+            if cfg.algo.is_vd() {
                 if a.truncation.is_some() {
-                    eprintln!(
-                        "error: --truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"
+                    anyhow::bail!(
+                        "--truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"
                     );
-                    return ExitCode::FAILURE;
                 }
-                if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(&cfg.algo) {
-                    cfg.vd.mixer = v.mixer;
+                if let Ok(v) = agtrl_train::vd::VdConfig::for_algo(cfg.algo) {
+                    cfg.vd = v;
                 }
                 a.vd.apply(&mut cfg.vd, a.lr, a.gamma, a.n_envs, a.head_gain);
             } else if a.vd.any() {
                 anyhow::bail!(
-                    "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need --algo vd, vd:qmix or vd:transformer"
+                    "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need a value-decomposition --algo (qmix, vdn, agtrl-vd, agtrl-qmix)"
                 );
             }
             cfg.view.radius = a.radius;
@@ -479,9 +483,33 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             if let Some(v) = a.eval_episodes {
                 cfg.final_eval_episodes = v;
             }
+            if a.dry_run {
+                let rows = agtrl_train::vd::dry_run(&cfg)?;
+                {
+                    println!(
+                        "{:<11} {:>12} {:>17} {:>14} {:>19}",
+                        "algo",
+                        "agent params",
+                        "agent FLOPs/step",
+                        "central params",
+                        "central FLOPs/step"
+                    );
+                    for c in rows {
+                        println!(
+                            "{:<11} {:>12} {:>17} {:>14} {:>19}",
+                            c.algo.name(),
+                            c.agent_params,
+                            c.agent_flops,
+                            c.central_params,
+                            c.central_flops
+                        );
+                    }
+                }
+                return Ok(());
+            }
             cli::train(
                 &cfg,
-                &a.out,
+                &out,
                 a.resume,
                 !a.quiet,
                 a.max_updates,
