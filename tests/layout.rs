@@ -1,6 +1,7 @@
 //! The repository's top level is part of the contract: exactly the workspace
-//! manifest, the three product crates, `tests/`, `benches/`, the README, plus CI, docs and
-//! examples. This test keeps stray top-level files from creeping in.
+//! manifest, the three product crates, `tests/`, `benches/`, the README and changelog, the
+//! study files and their results, plus CI, docs and examples. This test keeps stray
+//! top-level files from creeping in.
 
 use std::collections::BTreeSet;
 
@@ -16,6 +17,10 @@ fn top_level_holds_exactly_the_agreed_entries() {
         "tests",
         "benches",
         "README.md",
+        "CHANGELOG.md",
+        // experiment grids (`agtrl study`) and the results committed from them
+        "studies",
+        "results",
         // allowed extras: CI, docs, examples, licences, tool config
         ".ci",
         "docs",

@@ -7,12 +7,13 @@ set -euo pipefail
 here=$PWD
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$here/target}"
 bare=$(mktemp -d)
-trap 'rm -rf "$bare"' EXIT
+patch=$(mktemp)
+trap 'rm -rf "$bare" "$patch"' EXIT
 git clone --quiet --no-hardlinks "$here" "$bare/agtrl"
 # Uncommitted edits (a local run of .ci/run) come along, so the step tests the work tree.
-git -C "$here" diff HEAD --binary > "$bare/wip.patch"
-if [ -s "$bare/wip.patch" ]; then git -C "$bare/agtrl" apply "$bare/wip.patch"; fi
+git -C "$here" diff HEAD --binary > "$patch"
+if [ -s "$patch" ]; then git -C "$bare/agtrl" apply "$patch"; fi
 git -C "$here" ls-files --others --exclude-standard -z | (cd "$here" && xargs -0 -r cp --parents -t "$bare/agtrl")
-ls -A "$bare"
+echo "testing in $bare/agtrl, beside it: $(ls -A "$bare" | tr '\n' ' ')"
 cd "$bare/agtrl"
 cargo test --workspace --release
