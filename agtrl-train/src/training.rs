@@ -560,7 +560,7 @@ fn sample_row(obs: &ObsBatch, d: &Dims, i: usize) -> (Vec<Vec<f32>>, Vec<Vec<boo
 /// `max_grad_norm` when it is longer (burn's per-parameter `Norm` clipping); `None` when
 /// `max_grad_norm` is 0.
 pub fn grad_clipping(cfg: &PpoConfig) -> Option<GradientClippingConfig> {
-    (cfg.max_grad_norm > 0.0).then(|| GradientClippingConfig::Norm(cfg.max_grad_norm as f32))
+    (cfg.max_grad_norm > 0.0).then_some(GradientClippingConfig::Norm(cfg.max_grad_norm as f32))
 }
 
 fn make_optim(cfg: &PpoConfig) -> ModuleOptimizer {
