@@ -17,3 +17,7 @@ git -C "$here" ls-files --others --exclude-standard -z | (cd "$here" && xargs -0
 echo "testing in $bare/agtrl, beside it: $(ls -A "$bare" | tr '\n' ' ')"
 cd "$bare/agtrl"
 cargo test --workspace --release
+# Cargo names a workspace member's artifacts relative to the workspace root, so the copy's
+# test binaries (which have the copy's deleted paths compiled in) would look fresh to the
+# checkout. Newer sources make the later steps and any local `cargo test` rebuild them.
+find "$here" -path "$here/target" -prune -o -name '*.rs' -type f -exec touch {} +

@@ -37,6 +37,7 @@ pub mod inference;
 pub mod metrics;
 pub mod model;
 pub mod plot;
+pub mod replay;
 pub mod run;
 pub mod store;
 pub mod study;

@@ -57,7 +57,7 @@ pub enum TrainError {
     Config(String),
     /// An off-policy learner's replay buffer refused an episode or a sample.
     #[error("replay buffer: {0}")]
-    Replay(#[from] crate::vd::ReplayError),
+    Replay(#[from] crate::replay::ReplayError),
 }
 
 /// Statistics of one update (one rollout + its optimisation).

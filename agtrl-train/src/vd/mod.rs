@@ -64,7 +64,8 @@
 pub mod cost;
 pub mod learner;
 pub mod mixer;
-pub mod replay;
+/// The episode replay buffer (its own module: the learner seam's errors use it too).
+pub use crate::replay;
 pub mod rnn;
 
 use std::path::Path;
