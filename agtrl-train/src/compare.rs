@@ -35,11 +35,6 @@ pub fn mpe_env(cfg: &TrainConfig) -> Result<MpeEnv, EnvError> {
     Ok(env)
 }
 
-/// The scripted policies that apply to an environment.
-pub fn scripted_kinds(env: &str) -> Vec<ScriptedKind> {
-    ScriptedKind::references(env)
-}
-
 /// Greedy episodes of `policy` with the [`evaluate`] protocol (episode k reset with
 /// `seed0 + k`); episodes run `batch` at a time (MPE episodes all last the limit).
 pub fn evaluate_policy(
@@ -171,7 +166,7 @@ pub fn compare(
         "trained",
         evaluate_policy(policy, cfg, episodes, seed0, device)?,
     )];
-    for kind in scripted_kinds(&cfg.env) {
+    for kind in ScriptedKind::references(&cfg.env) {
         let mut env = mpe_env(cfg)?;
         let s = evaluate(&mut env, &mut ScriptedPolicy::new(kind, 1), episodes, seed0)?;
         rows.push(Row::new(kind.name(), s));
