@@ -209,6 +209,12 @@ pub struct Smax {
     /// Decoded actions of the step (scratch for [`Smax::step_discrete`]).
     movement: Vec<[f32; 2]>,
     attack: Vec<usize>,
+    /// The push-apart's per-unit x (NaN when dead), y and radius, and which units are
+    /// near the one being pushed (scratch).
+    px: Vec<f32>,
+    py: Vec<f32>,
+    rad: Vec<f32>,
+    near: Vec<u8>,
 }
 
 impl Smax {
@@ -264,6 +270,10 @@ impl Smax {
             health_before: vec![0.0; n],
             movement: vec![[0.0; 2]; n],
             attack: vec![0; n],
+            px: vec![0.0; n],
+            py: vec![0.0; n],
+            rad: vec![0.0; n],
+            near: vec![0; n],
         })
     }
 
@@ -598,28 +608,48 @@ impl Smax {
         let fma_dist = n <= FMA_DISTANCE_MAX_UNITS;
         let s = &self.state;
         let radius = &self.config.units.radius;
+        // Struct-of-arrays copies for the pair scan; a dead unit's x is NaN, so every
+        // comparison with it is false and it never becomes a neighbour.
+        for i in 0..n {
+            let p = s.pos[i];
+            self.px[i] = if s.alive[i] { p[0] } else { f32::NAN };
+            self.py[i] = p[1];
+            self.rad[i] = radius[s.types[i].index()];
+        }
+        let (px, py, rad) = (&self.px[..n], &self.py[..n], &self.rad[..n]);
         for i in 0..n {
             let pi = s.pos[i];
             if !s.alive[i] {
                 self.next_pos[i] = pi;
                 continue;
             }
-            let ri = radius[s.types[i].index()];
+            let ri = rad[i];
+            // Only neighbours closer than their radii (with a 1e-4 relative margin, far
+            // wider than the rounding of either distance) can push: for any other pair
+            // the overlap is exactly 0 and `fma(dx, 0, a) = a` adds exactly nothing, as
+            // does the self term (dx = dy = 0). Skipping them keeps the sum bit for bit
+            // and leaves a branch-free, vectorisable scan; the pushes are summed in unit
+            // order.
+            for (((c, &x), &y), &r) in self.near.iter_mut().zip(px).zip(py).zip(rad) {
+                let (dx, dy) = (pi[0] - x, pi[1] - y);
+                let reach = ri + r;
+                *c = u8::from(dx * dx + dy * dy <= reach * reach * 1.0001);
+            }
             let (mut ax, mut ay) = (0.0f32, 0.0f32);
             for j in 0..n {
-                if !s.alive[j] {
+                if self.near[j] == 0 || j == i {
                     continue;
                 }
-                let pj = s.pos[j];
-                let (dx, dy) = (pi[0] - pj[0], pi[1] - pj[1]);
+                let (dx, dy) = (pi[0] - px[j], pi[1] - py[j]);
                 let len = if fma_dist {
                     dx.mul_add(dx, dy * dy).sqrt()
                 } else {
                     (dx * dx + dy * dy).sqrt()
                 };
-                let eye = if i == j { 1.0 } else { 0.0 };
-                let d = (len + eye) + 1e-6;
-                let overlap = ((ri + radius[s.types[j].index()]) / d - 1.0).max(0.0);
+                // SMAX adds the identity to the distance matrix; off the diagonal that
+                // is +0.
+                let d = len + 1e-6;
+                let overlap = ((ri + rad[j]) / d - 1.0).max(0.0);
                 ax = dx.mul_add(overlap, ax);
                 ay = dy.mul_add(overlap, ay);
             }
