@@ -33,6 +33,7 @@ pub mod cli;
 pub mod compare;
 pub mod config;
 pub mod data;
+pub mod explain;
 pub mod inference;
 pub mod metrics;
 pub mod model;

@@ -203,13 +203,28 @@ impl EncoderLayer {
     /// # Shapes
     /// - x: `[B, R, H]` → `[B, R, H]`
     pub fn forward(&self, x: Tensor<3>, masks: &Masks, heads: usize) -> Tensor<3> {
+        self.forward_weights(x, masks, heads).0
+    }
+
+    /// [`EncoderLayer::forward`] and the weights each row gave every row: the attention
+    /// probabilities `[B, heads, R, R]` (query rows × key rows), or for
+    /// [`Attention::Mean`] the mean-aggregation matrix as `[B, 1, R, R]`.
+    pub fn forward_weights(
+        &self,
+        x: Tensor<3>,
+        masks: &Masks,
+        heads: usize,
+    ) -> (Tensor<3>, Tensor<4>) {
         let [b, r, h] = x.dims();
         let dh = h / heads;
         let mix = match (masks, &self.in_proj, &self.out_proj, &self.message) {
             (Masks::Mean(nb), _, _, Some(message)) => {
                 // Eq. 2: relu(W (x_v + mean of the neighbours' x_u) + b).
                 let mean = nb.clone().matmul(x.clone());
-                relu(message.forward(x.clone() + mean))
+                (
+                    relu(message.forward(x.clone() + mean)),
+                    nb.clone().unsqueeze_dim::<4>(1),
+                )
             }
             (masks, Some(in_proj), Some(out_proj), _) => {
                 let qkv = in_proj.forward(x.clone()); // [B, R, 3H]
@@ -226,14 +241,15 @@ impl EncoderLayer {
                     Masks::Uniform(w) => w.clone(),
                     Masks::Mean(_) => unreachable!("mean layers carry a message projection"),
                 };
-                let ctx = weights.matmul(v).swap_dims(1, 2).reshape([b, r, h]);
-                out_proj.forward(ctx)
+                let ctx = weights.clone().matmul(v).swap_dims(1, 2).reshape([b, r, h]);
+                (out_proj.forward(ctx), weights)
             }
             _ => unreachable!("Policy::from_tensors builds every layer for its attention kind"),
         };
+        let (mix, weights) = mix;
         let x = self.norm1.forward(x + mix);
         let ff = self.linear2.forward(relu(self.linear1.forward(x.clone())));
-        self.norm2.forward(x + ff)
+        (self.norm2.forward(x + ff), weights)
     }
 
     /// The layer's output for row 0 only (queries from row 0, keys/values from every row):
@@ -334,6 +350,25 @@ impl Policy {
         let h = x.dims()[2];
         let row0: Tensor<2> = x.narrow(1, 0, 1).reshape([b, h]);
         self.head.forward(row0)
+    }
+
+    /// The weights of every layer for a batch of observations (every row of every layer
+    /// computed, as [`EncoderLayer::forward`] does): one `[B, heads, R, R]` tensor per layer
+    /// (query rows × key rows; `[B, 1, R, R]` for mean aggregation). Empty for w/o Graph,
+    /// whose MLP has no rows.
+    pub fn attention(&self, obs: Tensor<3>, allow: Tensor<3, Bool>) -> Vec<Tensor<4>> {
+        if !self.mlp.is_empty() {
+            return Vec::new();
+        }
+        let mut x = relu(self.embed.forward(obs));
+        let masks = Masks::new(allow, self.heads, self.attention);
+        let mut out = Vec::with_capacity(self.layers.len());
+        for layer in &self.layers {
+            let (next, w) = layer.forward_weights(x, &masks, self.heads);
+            x = next;
+            out.push(w);
+        }
+        out
     }
 }
 

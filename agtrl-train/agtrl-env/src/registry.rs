@@ -151,6 +151,9 @@ pub struct TrainingDefaults {
     /// Predator-Prey, whose sparse +10 capture reward alone leaves PPO at the random
     /// capture rate; none elsewhere. The environment's own default stays unshaped (mpe2's).
     pub tag_shaping: Option<f64>,
+    /// What the non-agent rows of the entity view are, for labels: `landmark` (Spread),
+    /// `entity` (Predator-Prey: prey and obstacles), `enemy` (SMAC).
+    pub entity_name: &'static str,
 }
 
 /// The [`TrainingDefaults`] of the environment called `name` (`spread`, `tag`,
@@ -169,11 +172,13 @@ pub fn training_defaults(name: &str) -> Result<TrainingDefaults, EnvError> {
         success_name: "POL",
         steps: 1_000_000,
         tag_shaping: None,
+        entity_name: "entity",
     };
     match name {
         "spread" => Ok(TrainingDefaults {
             fov_deg: 360.0,
             steps: 2_500_000,
+            entity_name: "landmark",
             ..base
         }),
         "tag" => Ok(TrainingDefaults {
@@ -185,6 +190,7 @@ pub fn training_defaults(name: &str) -> Result<TrainingDefaults, EnvError> {
         _ if name.starts_with("smac:") => Ok(TrainingDefaults {
             radius: 15.0,
             success_name: "win rate",
+            entity_name: "enemy",
             ..base
         }),
         _ => Err(EnvError::UnknownEnv {

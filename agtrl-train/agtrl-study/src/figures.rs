@@ -216,3 +216,228 @@ pub fn box_plot(s: &Summaries, condition: &str, out: &Path) -> Result<(), String
     }
     root.present().map_err(e)
 }
+
+/// What a row of an agent's observation holds, for labels and colours.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RowKind {
+    /// Row 0: the observing agent.
+    Me,
+    /// A teammate reached by the communication graph.
+    Teammate,
+    /// Another sensed entity (an enemy, a landmark, an obstacle or prey).
+    Entity,
+}
+
+/// One agent's view at one step, as the attention figures draw it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AttentionView {
+    /// The episode step.
+    pub step: usize,
+    /// The observing agent.
+    pub agent: usize,
+    /// The kind of each valid row (row 0 first).
+    pub kinds: Vec<RowKind>,
+    /// Each valid row's position relative to the observer, in the environment's row
+    /// units (row 0 at the origin).
+    pub pos: Vec<[f32; 2]>,
+    /// Row-major `[n, n]`: may query row j attend to key row k.
+    pub allow: Vec<bool>,
+    /// Per layer, row-major `[n, n]` weights averaged over heads.
+    pub weights: Vec<Vec<f32>>,
+}
+
+impl AttentionView {
+    /// Valid rows.
+    pub fn rows(&self) -> usize {
+        self.kinds.len()
+    }
+
+    /// Labels: `me`, `ally 1`, `ally 2`, …, `enemy 1`, … (`entity_name` names the
+    /// entities: "enemy", "landmark", …).
+    pub fn labels(&self, entity_name: &str) -> Vec<String> {
+        let (mut t, mut e) = (0, 0);
+        self.kinds
+            .iter()
+            .map(|k| match k {
+                RowKind::Me => "me".to_string(),
+                RowKind::Teammate => {
+                    t += 1;
+                    format!("ally {t}")
+                }
+                RowKind::Entity => {
+                    e += 1;
+                    format!("{entity_name} {e}")
+                }
+            })
+            .collect()
+    }
+}
+
+const KIND_COLOURS: [RGBColor; 3] = [
+    RGBColor(31, 119, 180),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+];
+
+fn kind_colour(k: RowKind) -> RGBColor {
+    KIND_COLOURS[match k {
+        RowKind::Me => 0,
+        RowKind::Teammate => 1,
+        RowKind::Entity => 2,
+    }]
+}
+
+/// The paper's Fig. 7: layer `layer`'s head-averaged attention of one agent's rows as a
+/// heatmap, query (source) rows down, key (target) columns across, blocked pairs hatched
+/// grey, each allowed cell printed with its weight.
+pub fn attention_heatmap(
+    v: &AttentionView,
+    layer: usize,
+    entity_name: &str,
+    title: &str,
+    out: &Path,
+) -> Result<(), String> {
+    register_font()?;
+    let w = v
+        .weights
+        .get(layer)
+        .ok_or_else(|| format!("layer {layer} of {}", v.weights.len()))?;
+    let n = v.rows();
+    let labels = v.labels(entity_name);
+    let cell = 56i32;
+    let (left, top) = (90i32, 70i32);
+    let size = (
+        (left + cell * n as i32 + 20) as u32,
+        (top + cell * n as i32 + 20) as u32,
+    );
+    let root = BitMapBackend::new(out, size).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let font = ("sans-serif", 14).into_font();
+    root.draw_text(
+        title,
+        &("sans-serif", 18).into_font().color(&BLACK),
+        (10, 8),
+    )
+    .map_err(e)?;
+    root.draw_text(
+        "rows: query (source), columns: key (target)",
+        &font.color(&BLACK),
+        (10, 32),
+    )
+    .map_err(e)?;
+    for j in 0..n {
+        let y = top + cell * j as i32;
+        root.draw_text(
+            &labels[j],
+            &font.color(&kind_colour(v.kinds[j])),
+            (8, y + cell / 2 - 7),
+        )
+        .map_err(e)?;
+        for k in 0..n {
+            let x = left + cell * k as i32;
+            let rect = [(x, y), (x + cell - 2, y + cell - 2)];
+            if !v.allow[j * n + k] {
+                root.draw(&Rectangle::new(rect, RGBColor(225, 225, 225).filled()))
+                    .map_err(e)?;
+                continue;
+            }
+            let a = w[j * n + k].clamp(0.0, 1.0);
+            // White → dark blue.
+            let c = |lo: f32, hi: f32| (lo + (hi - lo) * a).round() as u8;
+            let fill = RGBColor(c(255.0, 8.0), c(255.0, 48.0), c(255.0, 107.0));
+            root.draw(&Rectangle::new(rect, fill.filled())).map_err(e)?;
+            let ink = if a > 0.5 { WHITE } else { BLACK };
+            root.draw_text(
+                &format!("{a:.2}"),
+                &("sans-serif", 13).into_font().color(&ink),
+                (x + 12, y + cell / 2 - 7),
+            )
+            .map_err(e)?;
+        }
+    }
+    for k in 0..n {
+        let x = left + cell * k as i32;
+        root.draw_text(
+            &labels[k],
+            &("sans-serif", 12)
+                .into_font()
+                .color(&kind_colour(v.kinds[k])),
+            (x + 2, top - 16),
+        )
+        .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// The paper's Fig. 8: one agent's communication graph at several steps, side by side,
+/// drawn over its rows' positions (relative to the agent): an edge for every allowed
+/// query → key pair between different rows, its width and darkness the layer's
+/// head-averaged weight.
+pub fn comm_graph(
+    views: &[AttentionView],
+    layer: usize,
+    title: &str,
+    out: &Path,
+) -> Result<(), String> {
+    register_font()?;
+    if views.is_empty() {
+        return Err("no steps to draw".into());
+    }
+    let panel = 420u32;
+    let root =
+        BitMapBackend::new(out, (panel * views.len() as u32, panel + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    root.draw_text(
+        title,
+        &("sans-serif", 18).into_font().color(&BLACK),
+        (10, 8),
+    )
+    .map_err(e)?;
+    let body = root.margin(36, 0, 0, 0);
+    let panels = body.split_evenly((1, views.len()));
+    for (area, v) in panels.iter().zip(views) {
+        let w = v
+            .weights
+            .get(layer)
+            .ok_or_else(|| format!("layer {layer} of {}", v.weights.len()))?;
+        let n = v.rows();
+        let r = v
+            .pos
+            .iter()
+            .flat_map(|p| [p[0].abs(), p[1].abs()])
+            .fold(0.0f32, f32::max)
+            .max(1e-3) as f64
+            * 1.15;
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("step {}", v.step), ("sans-serif", 16))
+            .margin(10)
+            .build_cartesian_2d(-r..r, -r..r)
+            .map_err(e)?;
+        let p = |i: usize| (v.pos[i][0] as f64, v.pos[i][1] as f64);
+        for j in 0..n {
+            for k in 0..n {
+                if j == k || !v.allow[j * n + k] {
+                    continue;
+                }
+                let a = w[j * n + k].clamp(0.0, 1.0) as f64;
+                if a < 0.01 {
+                    continue;
+                }
+                let style = RGBColor(60, 60, 60)
+                    .mix(0.25 + 0.75 * a)
+                    .stroke_width((1.0 + 7.0 * a).round() as u32);
+                chart
+                    .draw_series([PathElement::new(vec![p(j), p(k)], style)])
+                    .map_err(e)?;
+            }
+        }
+        for i in 0..n {
+            let size = if v.kinds[i] == RowKind::Me { 9 } else { 7 };
+            chart
+                .draw_series([Circle::new(p(i), size, kind_colour(v.kinds[i]).filled())])
+                .map_err(e)?;
+        }
+    }
+    root.present().map_err(e)
+}

@@ -4,6 +4,7 @@
 //! agtrl train --env spread --steps 200000 --seed 42 --out runs/spread-42
 //! agtrl eval --run runs/spread-42 --episodes 100 --comm-dropout 0.4
 //! agtrl plot --run runs/spread-42
+//! agtrl explain --run runs/smac-42 --steps 2,10,20
 //! agtrl summary runs/spread-42 runs/spread-123 runs/spread-456
 //! agtrl replay-trace agtrl-train/agtrl-env/tests/fixtures/mpe agtrl-train/agtrl-env/tests/fixtures/smax
 //! agtrl study run studies/tiny.toml --shard 0/2 && agtrl study report studies/tiny.toml
@@ -76,6 +77,29 @@ enum Cmd {
         #[arg(long)]
         run: PathBuf,
         /// Output PNG (default: RUN/curves.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Attention figures of a trained graph policy along one greedy evaluation episode:
+    /// a heatmap per agent and step (Fig. 7), the communication graph at those steps
+    /// (Fig. 8), and the weights as JSON.
+    Explain {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Evaluation seed: the episode is `agtrl eval --seed`'s episode 0.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Episode steps to capture (comma-separated, 0 = the first observation).
+        #[arg(long, value_delimiter = ',', default_value = "0,5,10")]
+        steps: Vec<usize>,
+        /// The observing agent.
+        #[arg(long, default_value_t = 0)]
+        agent: usize,
+        /// The layer whose weights are drawn (0 = first).
+        #[arg(long, default_value_t = 0)]
+        layer: usize,
+        /// Output folder (default: RUN/explain).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -557,6 +581,23 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         }
         Cmd::Summary { runs, json } => agtrl_train::summary::print(&runs, json.as_deref()),
         Cmd::Plot { run, out } => cli::plot(&run, out.as_deref()),
+        Cmd::Explain {
+            run,
+            seed,
+            steps,
+            agent,
+            layer,
+            out,
+        } => agtrl_train::explain::figures(
+            &run,
+            &agtrl_train::explain::Figures {
+                seed,
+                steps,
+                agent,
+                layer,
+            },
+            out.as_deref(),
+        ),
         Cmd::ReplayTrace { files } => cli::replay_trace(&files),
         Cmd::BenchBackend { iters, minibatch } => cli::bench_backend(iters, minibatch),
         Cmd::Stats { file } => agtrl_train::study::stats(&file),
