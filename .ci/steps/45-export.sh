@@ -12,7 +12,7 @@ bin=${CARGO_TARGET_DIR:-target}/release/agtrl-export
 "$bin" import-safetensors "$fx/tiny.safetensors" --format int8 --calib "$fx/tiny_io.json" -o "$tmp/m.agtrl"
 cmp "$tmp/m.agtrl" "$fx/tiny.int8.agtrl"
 "$bin" inspect "$tmp/m.agtrl"
-# The independent Python reader (written from FORMAT.md) must read both pinned files, and
+# The independent Python reader (written from FORMAT.md) must read the three pinned files, and
 # refuse a format-1 file with the re-export hint.
 command -v python3 >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 >/dev/null; } \
     || { echo "45-export: python3 is needed for agtrl-core/fixtures/read_agtrl.py" >&2; exit 1; }
@@ -22,6 +22,8 @@ python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.int8.agtrl" > "$tmp/py-int8.
 grep -q '^activations (bits, scale, zero point)' "$tmp/py-int8.txt"
 python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.f32.agtrl" > "$tmp/py-f32.txt"
 grep -q '^version 2, precision f32' "$tmp/py-f32.txt"
+python3 agtrl-core/fixtures/read_agtrl.py "$fx/tiny.intnorm.agtrl" > "$tmp/py-intnorm.txt"
+grep -q '^version 3, precision int8-int-norm' "$tmp/py-intnorm.txt"
 if python3 agtrl-core/fixtures/read_agtrl.py agtrl-core/fuzz/seeds/loader/v1_tiny.int8.agtrl 2> "$tmp/v1.txt"; then
     echo "the Python reader accepted a format-1 file" >&2; exit 1
 fi

@@ -113,14 +113,16 @@ impl fmt::Display for LoadError {
         match *self {
             Self::Truncated => f.write_str("weight file is truncated"),
             Self::BadMagic => f.write_str("not an agtrl weight file (bad magic)"),
-            Self::UnsupportedVersion(v) if v < crate::format::FORMAT_VERSION => write!(
+            Self::UnsupportedVersion(v) if v < crate::format::FORMAT_VERSION_MIN => write!(
                 f,
-                "format version {v} is older than this build's version {}: re-export the model with this agtrl-export",
+                "format version {v} is older than this build's versions {}..={}: re-export the model with this agtrl-export",
+                crate::format::FORMAT_VERSION_MIN,
                 crate::format::FORMAT_VERSION
             ),
             Self::UnsupportedVersion(v) => write!(
                 f,
-                "unsupported format version {v} (this build reads version {})",
+                "unsupported format version {v} (this build reads versions {}..={})",
+                crate::format::FORMAT_VERSION_MIN,
                 crate::format::FORMAT_VERSION
             ),
             Self::UnsupportedFlags(v) => write!(f, "unsupported header flags {v:#06x}"),

@@ -27,9 +27,13 @@ pub use crate::le::LeF32;
 
 /// The 8 bytes every weight file starts with.
 pub const MAGIC: [u8; 8] = *b"AGTRLNET";
-/// The format version this build writes and reads. Bumping it is a deliberate act: the
-/// `format_bytes` test pins the exact bytes of a tiny file.
-pub const FORMAT_VERSION: u16 = 2;
+/// The newest format version this build writes and reads. Bumping it is a deliberate act: the
+/// `format_bytes` test pins the exact bytes of a tiny file. A file is written with the lowest
+/// version that can express it ([`Precision::min_version`]), so files without integer norms
+/// stay version 2, byte for byte.
+pub const FORMAT_VERSION: u16 = 3;
+/// The oldest format version this build reads.
+pub const FORMAT_VERSION_MIN: u16 = 2;
 /// Bytes of the fixed preamble before the postcard header.
 pub const PREAMBLE_LEN: usize = 24;
 /// Alignment of the payload start and of every tensor's data, in bytes.
@@ -47,6 +51,25 @@ pub enum Precision {
     /// calibrated 8- or 16-bit activation quantization parameters (postcard tag 1); the tensor
     /// set is defined by [`crate::quant`].
     Int8,
+    /// [`Precision::Int8`] with integer LayerNorm and softmax (postcard tag 2, format version 3):
+    /// LayerNorm parameters stored as I32 fixed-point multipliers, no floating point between
+    /// the input quantization and the head (see [`crate::quant::intnorm`]).
+    Int8IntNorm,
+}
+
+impl Precision {
+    /// The first format version that can hold this precision (what the writer stores).
+    pub const fn min_version(self) -> u16 {
+        match self {
+            Self::F32 | Self::Int8 => 2,
+            Self::Int8IntNorm => 3,
+        }
+    }
+
+    /// `true` for the two int8-weight precisions.
+    pub const fn is_int8(self) -> bool {
+        matches!(self, Self::Int8 | Self::Int8IntNorm)
+    }
 }
 
 /// Element type of one stored tensor.
@@ -483,6 +506,7 @@ impl<'a> TensorView<'a> {
 #[derive(Clone, Copy, Debug)]
 pub struct Container<'a> {
     file: &'a [u8],
+    version: u16,
     config: ModelConfig,
     precision: Precision,
     checksum: u32,
@@ -504,7 +528,7 @@ impl<'a> Container<'a> {
             return Err(LoadError::BadMagic);
         }
         let version = u16_at(preamble, 8).ok_or(LoadError::Truncated)?;
-        if version != FORMAT_VERSION {
+        if !(FORMAT_VERSION_MIN..=FORMAT_VERSION).contains(&version) {
             return Err(LoadError::UnsupportedVersion(version));
         }
         let flags = u16_at(preamble, 10).ok_or(LoadError::Truncated)?;
@@ -574,7 +598,12 @@ impl<'a> Container<'a> {
         if !rest.is_empty() {
             return Err(LoadError::HeaderLengthMismatch);
         }
+        // A precision newer than the file's version cannot be in it.
+        if head.precision.min_version() > version {
+            return Err(LoadError::UnsupportedPrecision(head.precision));
+        }
         Ok(Self {
+            version,
             file,
             config: head.config,
             precision: head.precision,
@@ -588,6 +617,11 @@ impl<'a> Container<'a> {
     /// The stored config (not yet validated as a network).
     pub const fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// The file's format version (2 or 3).
+    pub const fn version(&self) -> u16 {
+        self.version
     }
 
     /// The precision tag.
@@ -895,7 +929,7 @@ pub fn write_model(
     // Preamble, then the checksum over everything but its own 4 bytes.
     let header_len = u32::try_from(lay.header_len).map_err(|_| WriteError::TooLarge)?;
     let file_len = u32::try_from(lay.file_len).map_err(|_| WriteError::TooLarge)?;
-    let version = FORMAT_VERSION.to_le_bytes();
+    let version = precision.min_version().to_le_bytes();
     let (h, n) = (header_len.to_le_bytes(), file_len.to_le_bytes());
     let fixed: [u8; 20] = [
         MAGIC[0], MAGIC[1], MAGIC[2], MAGIC[3], MAGIC[4], MAGIC[5], MAGIC[6], MAGIC[7], version[0],

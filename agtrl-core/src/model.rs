@@ -94,7 +94,7 @@ impl<'a> Model<'a> {
         config.validate().map_err(LoadError::InvalidConfig)?;
         let weights = match container.precision() {
             Precision::F32 => Weights::F32(load_f32(&container, &config)?),
-            Precision::Int8 => Weights::Int8(
+            Precision::Int8 | Precision::Int8IntNorm => Weights::Int8(
                 crate::quant::QModel::from_container(&container).map_err(LoadError::Int8)?,
             ),
         };

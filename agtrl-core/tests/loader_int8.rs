@@ -51,8 +51,13 @@ fn every_single_byte_corruption_is_an_error() {
                 let r = Model::from_bytes(&buf);
                 match i {
                     0..8 => assert_eq!(r.err(), Some(LoadError::BadMagic), "byte {i}"),
+                    // 2 ^ 1 = 3 is a supported version: the checksum (which covers it) fails.
                     8..10 => assert!(
-                        matches!(r, Err(LoadError::UnsupportedVersion(_))),
+                        matches!(
+                            r,
+                            Err(LoadError::UnsupportedVersion(_)
+                                | LoadError::ChecksumMismatch { .. })
+                        ),
                         "byte {i}: {r:?}"
                     ),
                     10..12 => assert!(
@@ -428,14 +433,14 @@ fn version_1_files_ask_for_a_re_export() {
         assert_eq!(e, LoadError::UnsupportedVersion(1));
         assert_eq!(
             e.to_string(),
-            "format version 1 is older than this build's version 2: re-export the model with this agtrl-export"
+            "format version 1 is older than this build's versions 2..=3: re-export the model with this agtrl-export"
         );
     }
-    let mut v3 = F32.to_vec();
-    v3[8] = 3;
+    let mut v4 = F32.to_vec();
+    v4[8] = 4;
     assert_eq!(
-        Model::from_bytes(&v3).unwrap_err().to_string(),
-        "unsupported format version 3 (this build reads version 2)"
+        Model::from_bytes(&v4).unwrap_err().to_string(),
+        "unsupported format version 4 (this build reads versions 2..=3)"
     );
 }
 

@@ -81,8 +81,10 @@ const PINNED_HEX: &str = concat!(
 fn format_bytes() {
     let file = tiny_file();
     let hex: String = file.iter().map(|b| format!("{b:02x}")).collect();
+    // Version 3 added only the int-norm precision; f32 files are still written as version 2.
     assert_eq!(
-        FORMAT_VERSION, 2,
+        (FORMAT_VERSION, Precision::F32.min_version()),
+        (3, 2),
         "bump the pinned bytes together with the version"
     );
     assert_eq!(

@@ -61,16 +61,45 @@ fn rejects_wrong_magic() {
 #[test]
 fn rejects_other_version_and_flags() {
     let mut f = tiny_file();
-    f[8] = 3;
+    f[8] = 4;
     assert_eq!(
         Model::from_bytes(&f).unwrap_err(),
-        LoadError::UnsupportedVersion(3)
+        LoadError::UnsupportedVersion(4)
+    );
+    let mut f = tiny_file();
+    f[8] = 1;
+    assert_eq!(
+        Model::from_bytes(&f).unwrap_err(),
+        LoadError::UnsupportedVersion(1)
     );
     let mut f = tiny_file();
     f[10] = 1;
     assert_eq!(
         Model::from_bytes(&f).unwrap_err(),
         LoadError::UnsupportedFlags(1)
+    );
+}
+
+/// Version 3 readers read version 2 files (what the writer emits for f32) and a version-3
+/// container of an f32 network alike; a version-2 file cannot claim the int-norm precision.
+#[test]
+fn version_2_and_3_load_and_int_norm_needs_3() {
+    let f = tiny_file();
+    assert_eq!(f[8], 2, "f32 files are written as version 2");
+    assert!(Model::from_bytes(&f).is_ok());
+    let mut v3 = f.clone();
+    v3[8] = 3;
+    fix_crc(&mut v3);
+    let m = Model::from_bytes(&v3).unwrap();
+    assert_eq!(m.container().version(), 3);
+    // The precision tag follows the eight config varints of the header (all < 128 here).
+    let mut p2 = f.clone();
+    assert_eq!(p2[24 + 8], 0, "f32 precision tag");
+    p2[24 + 8] = 2;
+    fix_crc(&mut p2);
+    assert_eq!(
+        Model::from_bytes(&p2).unwrap_err(),
+        LoadError::UnsupportedPrecision(Precision::Int8IntNorm)
     );
 }
 

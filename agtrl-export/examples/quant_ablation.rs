@@ -31,6 +31,7 @@ fn main() {
         let opts = QuantOptions {
             act_bits: ActBits::All(bits),
             rounding: Rounding::Nearest,
+            int_norm: false,
         };
         let (acts, _) = calibrate(&sd, &calib, &opts).unwrap();
         ablate(&sd, &acts, &eval);

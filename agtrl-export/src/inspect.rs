@@ -32,8 +32,10 @@ pub struct TensorInfo {
 pub struct Report {
     /// The model config.
     pub config: agtrl_core::config::ModelConfig,
-    /// `f32` or `int8`.
+    /// `f32`, `int8` or `int8-int-norm`.
     pub precision: String,
+    /// The file's format version.
+    pub version: u16,
     /// File length.
     pub file_bytes: usize,
     /// Sum of tensor data bytes.
@@ -74,7 +76,7 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
         });
     }
     let mut activations = Vec::new();
-    if model.precision() == Precision::Int8
+    if model.precision().is_int8()
         && let Some(a) = c.tensor(agtrl_core::quant::model::ACTIVATIONS)
     {
         let v = LeF32::new(a.data).unwrap_or_default();
@@ -93,8 +95,10 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
         config: *model.config(),
         precision: match model.precision() {
             Precision::Int8 => "int8".into(),
+            Precision::Int8IntNorm => "int8-int-norm".into(),
             _ => "f32".into(),
         },
+        version: c.version(),
         file_bytes: c.bytes().len(),
         payload_bytes: tensors.iter().map(|t| t.bytes).sum(),
         checksum: format!("{:#010x}", c.checksum()),
@@ -111,8 +115,7 @@ pub fn render(r: &Report) -> String {
     let _ = writeln!(
         s,
         "format     agtrl v{} ({})",
-        agtrl_core::format::FORMAT_VERSION,
-        r.precision
+        r.version, r.precision
     );
     let _ = writeln!(
         s,

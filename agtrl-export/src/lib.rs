@@ -140,8 +140,13 @@ pub fn export_with(
         ),
         Format::Int8 => {
             let q = quantize::quantize_with(sd, samples, opts)?;
-            let bytes = write_tensors(&sd.config, Precision::Int8, &q.tensors)
-                .map_err(ExportError::Write)?;
+            let precision = if opts.int_norm {
+                Precision::Int8IntNorm
+            } else {
+                Precision::Int8
+            };
+            let bytes =
+                write_tensors(&sd.config, precision, &q.tensors).map_err(ExportError::Write)?;
             let acts = q
                 .activations
                 .iter()

@@ -11,14 +11,15 @@
 //!    `in_scale · w_scale[c] / out_scale` ([`quantize_multiplier`]).
 //! 3. LayerNorm gains and biases stay f32.
 //!
-//! The tensors come out in [`expected_int8_tensors`] order, so the loader's view and the
+//! The tensors come out in [`expected_int8_tensors`](agtrl_core::quant::model::expected_int8_tensors) order, so the loader's view and the
 //! exporter's output cannot drift apart.
 
 use std::collections::BTreeMap;
 
 use agtrl_core::format::TensorKey;
 use agtrl_core::quant::model::{
-    ActPoint, LinearSite, QTensor, activation_count, expected_int8_tensors, linear_sites,
+    ActPoint, LN_EPS, LayerPoint, LinearSite, QTensor, activation_count, expected_int8_tensors_for,
+    linear_sites,
 };
 use agtrl_core::quant::{
     ActQuant, BITS_8, BITS_16, QuantError, acc_fits_i32, fold_bias, quantize_multiplier,
@@ -71,7 +72,7 @@ pub struct TensorError {
 /// The int8 tensors plus what the export log and `inspect` report.
 #[derive(Clone, Debug)]
 pub struct Int8Tensors {
-    /// Tensors in [`expected_int8_tensors`] order.
+    /// Tensors in [`expected_int8_tensors`](agtrl_core::quant::model::expected_int8_tensors) order.
     pub tensors: Vec<OwnedTensor>,
     /// Per weight tensor, its quantization error.
     pub errors: Vec<TensorError>,
@@ -86,6 +87,9 @@ pub enum QuantizeError {
     /// No calibration samples.
     #[error("no calibration samples")]
     NoSamples,
+    /// Integer LayerNorm / softmax asked for a mean-attention model (not covered).
+    #[error("--int-norm is not available for mean attention")]
+    IntNormMean,
     /// A quantization step failed for a tensor.
     #[error("quantizing {name}: {source}")]
     Quant {
@@ -116,6 +120,10 @@ pub struct QuantOptions {
     pub act_bits: ActBits,
     /// Weight rounding.
     pub rounding: Rounding,
+    /// Integer LayerNorm and softmax (format version 3, `Precision::Int8IntNorm`): the
+    /// LayerNorm gains and biases become I32 fixed-point multipliers
+    /// (`agtrl_core::quant::intnorm`).
+    pub int_norm: bool,
 }
 
 /// Activation widths.
@@ -134,6 +142,7 @@ impl Default for QuantOptions {
         Self {
             act_bits: ActBits::All(BITS_16),
             rounding: Rounding::Gptq,
+            int_norm: false,
         }
     }
 }
@@ -310,8 +319,11 @@ pub fn quantize_with(
             );
         }
     }
+    if opts.int_norm {
+        int_norm_tensors(sd, &act, &mut by_name)?;
+    }
     let mut tensors = Vec::new();
-    for (t, _dtype, shape) in expected_int8_tensors(&cfg) {
+    for (t, _dtype, shape) in expected_int8_tensors_for(&cfg, opts.int_norm) {
         let name = t.to_string();
         let data = match by_name.remove(&name) {
             Some(d) => d,
@@ -332,6 +344,64 @@ pub fn quantize_with(
         errors,
         activations: acts,
     })
+}
+
+/// The int-norm scheme's LayerNorm tensors: per norm the fixed-point `G`, `B` (I32, under the
+/// LayerNorm's own names) and its shift `g` in `quant.norm_shifts`, from the f32 parameters and
+/// the calibrated points exactly as the loader derives its constants.
+fn int_norm_tensors(
+    sd: &StateDict,
+    act: &impl Fn(ActPoint) -> ActQuant,
+    by_name: &mut BTreeMap<String, Data>,
+) -> Result<(), QuantizeError> {
+    use agtrl_core::config::AttentionKind;
+    use agtrl_core::format::LayerTensor as T;
+    use agtrl_core::quant::intnorm::{NormQ, quantize_norm};
+    let cfg = sd.config;
+    if matches!(cfg.attention, AttentionKind::Mean) {
+        return Err(QuantizeError::IntNormMean);
+    }
+    let point = |a: ActQuant| {
+        let c = if a.bits == BITS_16 { 1 << 15 } else { 1 << 8 };
+        (a.scale, a.zero_point, c)
+    };
+    let mut shifts = Vec::new();
+    for l in 0..cfg.layers {
+        let p = |lp| act(ActPoint::Layer(l as u8, lp));
+        let norms = [
+            (
+                act(ActPoint::layer_input(l)),
+                p(LayerPoint::Mix),
+                p(LayerPoint::Norm1),
+                T::Norm1Weight,
+                T::Norm1Bias,
+            ),
+            (
+                p(LayerPoint::Norm1),
+                p(LayerPoint::FfnOut),
+                p(LayerPoint::Norm2),
+                T::Norm2Weight,
+                T::Norm2Bias,
+            ),
+        ];
+        for (res, add, out, wt, bt) in norms {
+            let (wk, bk) = (TensorKey::Layer(l as u8, wt), TensorKey::Layer(l as u8, bt));
+            let fail = |source| QuantizeError::Quant {
+                name: wk.to_string(),
+                source,
+            };
+            let nq = NormQ::new(point(res), point(add), cfg.hidden, LN_EPS)
+                .ok_or(fail(QuantError::BadScale))?;
+            let (mut g, mut b) = (vec![0i32; cfg.hidden], vec![0i32; cfg.hidden]);
+            let shift = quantize_norm((sd.get(wk), sd.get(bk)), out.scale, &nq, (&mut g, &mut b))
+                .ok_or(fail(QuantError::BiasOverflow))?;
+            shifts.push(shift);
+            by_name.insert(wk.to_string(), Data::I32(g));
+            by_name.insert(bk.to_string(), Data::I32(b));
+        }
+    }
+    by_name.insert(QTensor::NormShifts.to_string(), Data::I32(shifts));
+    Ok(())
 }
 
 /// Per-channel symmetric weights of one site (int16 for the wide embedding, int8 otherwise) as

@@ -263,12 +263,12 @@ fn bad_weight_files_each_get_their_own_message() {
         "not an agtrl weight file (bad magic)",
     );
     // Unsupported version.
-    let mut v3 = good.clone();
-    v3[8] = 3;
-    let p = write("v3.agtrl", &v3);
+    let mut v4 = good.clone();
+    v4[8] = 4;
+    let p = write("v4.agtrl", &v4);
     fails_with(
         &["inspect", s(&p)],
-        "unsupported format version 3 (this build reads version 2)",
+        "unsupported format version 4 (this build reads versions 2..=3)",
     );
     // A format-1 file (int8 activations, int8 embedding) names the fix.
     let mut v1 = good.clone();
@@ -276,7 +276,7 @@ fn bad_weight_files_each_get_their_own_message() {
     let p = write("v1.agtrl", &v1);
     fails_with(
         &["inspect", s(&p)],
-        "format version 1 is older than this build's version 2: re-export the model",
+        "format version 1 is older than this build's versions 2..=3: re-export the model",
     );
     // Checksum mismatch (a payload byte).
     let mut flipped = good.clone();

@@ -3,12 +3,14 @@
 //! neither the format, the quantizer nor the calibration can drift silently. A deliberate change
 //! regenerates the files (`agtrl-export import-safetensors tests/fixtures/tiny.safetensors
 //! --format int8 --calib tests/fixtures/tiny_io.json -o tests/fixtures/tiny.int8.agtrl`, and
-//! `--format f32` likewise) and updates the constants below in the same commit.
+//! `--format f32` likewise; `--int-norm` for `tiny.intnorm.agtrl`) and updates the constants
+//! below in the same commit.
 
 use agtrl_core::format::{Container, FORMAT_VERSION, Precision};
 use agtrl_export::calib::parse_samples;
 use agtrl_export::state_dict::StateDict;
-use agtrl_export::{Format, export};
+use agtrl_export::quantize::QuantOptions;
+use agtrl_export::{Format, export, export_with};
 
 const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures");
 
@@ -39,7 +41,8 @@ fn int8_export_is_byte_identical_to_the_pinned_file() {
     assert_eq!(out.bytes.len(), 2944);
     // The preamble, byte for byte: magic, version 2, flags 0, header_len 0x395, file_len 0xb80,
     // CRC-32.
-    assert_eq!(FORMAT_VERSION, 2);
+    // Version 3 added only the int-norm precision: int8 files without it stay version 2.
+    assert_eq!((FORMAT_VERSION, Precision::Int8.min_version()), (3, 2));
     assert_eq!(
         &out.bytes[..24],
         b"AGTRLNET\x02\x00\x00\x00\x95\x03\x00\x00\x80\x0b\x00\x00\xb7\x0f\xeb\x2d"
@@ -51,4 +54,62 @@ fn int8_export_is_byte_identical_to_the_pinned_file() {
         export(&sd, Format::Int8, &samples).unwrap().bytes,
         out.bytes
     );
+}
+
+#[test]
+fn int_norm_export_is_byte_identical_to_the_pinned_file() {
+    let sd = tiny();
+    let calib = std::fs::read_to_string(format!("{DIR}/tiny_io.json")).unwrap();
+    let samples = parse_samples(&calib, &sd.config).unwrap();
+    let opts = QuantOptions {
+        int_norm: true,
+        ..QuantOptions::default()
+    };
+    let out = export_with(&sd, Format::Int8, &samples, &opts).unwrap();
+    let pinned = std::fs::read(format!("{DIR}/tiny.intnorm.agtrl")).unwrap();
+    assert_eq!(out.bytes, pinned);
+    assert_eq!(out.bytes.len(), 2992);
+    // Version 3, precision tag 2.
+    assert_eq!(&out.bytes[..12], b"AGTRLNET\x03\x00\x00\x00");
+    let c = Container::parse(&out.bytes).unwrap();
+    assert_eq!(c.precision(), Precision::Int8IntNorm);
+    assert_eq!(c.version(), 3);
+    assert_eq!(c.checksum(), 0x626e_d861);
+    // Same weights and activation points as the float-norm export: only the LayerNorm
+    // tensors (I32 instead of F32) and the shifts differ.
+    let plain = export(&sd, Format::Int8, &samples).unwrap();
+    let p = Container::parse(&plain.bytes).unwrap();
+    for t in p.tensors() {
+        let n = c.tensor(t.name).unwrap();
+        if t.name.contains("norm") {
+            assert_eq!(n.dtype, agtrl_core::format::DType::I32, "{}", t.name);
+        } else {
+            assert_eq!(n.data, t.data, "{}", t.name);
+        }
+    }
+    assert_eq!(c.tensors().count(), p.tensors().count() + 1);
+}
+
+/// The loader re-checks the integer LayerNorm's overflow bound: a `G_i` pushed past it (CRC
+/// re-stamped) is `NormOverflow`, not a wrapped product at run time.
+#[test]
+fn int_norm_overflow_is_rejected_at_load() {
+    use agtrl_core::error::LoadError;
+    use agtrl_core::quant::QuantLoadError;
+    let mut f = std::fs::read(format!("{DIR}/tiny.intnorm.agtrl")).unwrap();
+    let c = Container::parse(&f).unwrap();
+    let g = c.tensor("layers.0.norm2.weight").unwrap();
+    let at = g.data.as_ptr() as usize - f.as_ptr() as usize + 4;
+    f[at..at + 4].copy_from_slice(&(1i32 << 20).to_le_bytes());
+    let mut covered = f[..20].to_vec();
+    covered.extend_from_slice(&f[24..]);
+    let crc = agtrl_core::format::crc32(&covered);
+    f[20..24].copy_from_slice(&crc.to_le_bytes());
+    match agtrl_core::model::Model::from_bytes(&f) {
+        Err(LoadError::Int8(QuantLoadError::NormOverflow { tensor, channel })) => {
+            assert_eq!(tensor.to_string(), "layers.0.norm2.weight");
+            assert_eq!(channel, 1);
+        }
+        other => panic!("{other:?}"),
+    }
 }

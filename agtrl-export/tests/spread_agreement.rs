@@ -69,6 +69,7 @@ fn int8_weights_agree_with_f32_on_recorded_spread_observations() {
     let opts8 = QuantOptions {
         act_bits: ActBits::All(8),
         rounding: Rounding::Gptq,
+        int_norm: false,
     };
     let (acc8, _, bytes8) = measure(&opts8);
     assert_eq!(
@@ -77,4 +78,33 @@ fn int8_weights_agree_with_f32_on_recorded_spread_observations() {
     );
     assert!(acc8.greedy_agreement < acc.greedy_agreement);
     assert!(acc8.mean_logit_error > 5.0 * acc.mean_logit_error);
+}
+
+/// The int-norm scheme (integer LayerNorm and softmax, `--int-norm`) on the same recorded
+/// observations: the same ≥ 99 % greedy agreement with f32, and Q errors of the same order as
+/// the float-norm int8 export's.
+#[test]
+fn int_norm_agrees_with_f32_on_recorded_spread_observations() {
+    let (plain, _, plain_bytes) = measure(&QuantOptions::default());
+    let opts = QuantOptions {
+        int_norm: true,
+        ..QuantOptions::default()
+    };
+    let (acc, _, bytes) = measure(&opts);
+    assert_eq!(acc.samples, 400);
+    assert!(
+        acc.greedy_agreement >= 0.99,
+        "agreement {}",
+        acc.greedy_agreement
+    );
+    assert!(acc.mean_logit_error < 0.01, "{}", acc.mean_logit_error);
+    assert!(acc.max_logit_error < 0.1, "{}", acc.max_logit_error);
+    assert!(
+        acc.mean_logit_error < 2.0 * plain.mean_logit_error,
+        "{} vs {}",
+        acc.mean_logit_error,
+        plain.mean_logit_error
+    );
+    // One 16-byte-aligned tensor more (the shifts); the LayerNorm tensors stay 4 bytes each.
+    assert!(bytes > plain_bytes && bytes <= plain_bytes + 48, "{bytes} vs {plain_bytes}");
 }

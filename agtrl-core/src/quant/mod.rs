@@ -33,6 +33,7 @@
 
 pub mod dsp;
 pub mod fixed;
+pub mod intnorm;
 pub mod kernels;
 pub mod model;
 

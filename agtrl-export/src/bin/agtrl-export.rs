@@ -10,7 +10,7 @@ use agtrl_export::calib::{Sample, parse_samples, synthetic};
 use agtrl_export::quantize::{ActBits, QuantOptions, Rounding};
 use agtrl_export::state_dict::StateDict;
 use agtrl_export::{Format, Runner, compare, export, export_with, inspect, run};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 
 /// Synthetic calibration observations used when none are given.
@@ -38,6 +38,10 @@ struct QuantArgs {
     /// Weight rounding: gptq (error-compensating, the default) or nearest.
     #[arg(long, value_enum, default_value_t = Rounding::Gptq)]
     rounding: Rounding,
+    /// Integer LayerNorm and softmax (format version 3): no floating point between the input
+    /// quantization and the head. Int8 only; not for mean attention.
+    #[arg(long)]
+    int_norm: bool,
 }
 
 fn parse_bits(s: &str) -> Result<u8, String> {
@@ -53,6 +57,7 @@ impl QuantArgs {
         QuantOptions {
             act_bits: ActBits::All(self.act_bits),
             rounding: self.rounding,
+            int_norm: self.int_norm,
         }
     }
 }
@@ -290,6 +295,9 @@ fn write_export(
     out: &Path,
     opts: &QuantOptions,
 ) -> Result<()> {
+    if opts.int_norm && format != Format::Int8 {
+        bail!("--int-norm applies to --format int8 only");
+    }
     let (samples, source) = calibration(sd, format, calib, run_calib)?;
     let exported = export_with(sd, format, &samples, opts)?;
     write_atomic(out, &exported.bytes)?;
@@ -329,6 +337,7 @@ fn write_export(
             "calibration": source,
             "act_bits": opts.bits_label(),
             "rounding": opts.rounding,
+            "int_norm": opts.int_norm,
             "tensors": exported.errors,
             "activations": exported.activations,
             "accuracy": acc,

@@ -112,6 +112,23 @@ pub enum QuantLoadError {
         /// The tensor.
         tensor: QTensor,
     },
+    /// Int-norm file: an integer LayerNorm channel could overflow int32
+    /// (`|G_i|·N_max + |B_i| + 2^(g−1) >= 2^31`) or its shift `g` is outside `0..=30`.
+    NormOverflow {
+        /// The LayerNorm weight tensor.
+        tensor: QTensor,
+        /// Channel.
+        channel: u32,
+    },
+    /// Int-norm file: a layer's activation scales give no integer LayerNorm or softmax
+    /// constants (see [`crate::quant::intnorm`]).
+    IntNormScales {
+        /// Layer.
+        layer: u32,
+    },
+    /// Int-norm file with [`crate::config::AttentionKind::Mean`], which the integer scheme does
+    /// not cover (its mean aggregation runs on the f32 residual).
+    IntNormMean,
 }
 
 impl fmt::Display for QuantLoadError {
@@ -177,6 +194,17 @@ impl fmt::Display for QuantLoadError {
             }
             Self::ScaleRatioTooLarge { tensor } => {
                 write!(f, "{tensor}: scale ratio has no int32 multiplier (>= 2^30)")
+            }
+            Self::NormOverflow { tensor, channel } => write!(
+                f,
+                "{tensor} channel {channel}: integer LayerNorm could overflow int32 (or its shift is outside 0..=30)"
+            ),
+            Self::IntNormScales { layer } => write!(
+                f,
+                "layer {layer}: activation scales give no integer LayerNorm / softmax constants"
+            ),
+            Self::IntNormMean => {
+                f.write_str("integer LayerNorm / softmax is not available for mean attention")
             }
         }
     }

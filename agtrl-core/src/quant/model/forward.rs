@@ -33,7 +33,8 @@ use super::{ActPoint, FFN_ROWS, Int8Scratch, LayerPoint, PROB_ONE, QModel, Scrat
 use crate::config::{AttentionKind, MAX_ROWS};
 use crate::le::LeF32;
 use crate::quant::fixed::{Multiplier64, QuantizedMultiplier, i64_to_f32, round_to_i32};
-use crate::quant::kernels::{LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
+use crate::quant::intnorm::{NormOut, NormQ, layer_norm_row, softmax_q15};
+use crate::quant::kernels::{LeI32s, LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
 use crate::quant::{ActQuant, BITS_16};
 
 /// LayerNorm epsilon (PyTorch's default, as in the reference).
@@ -122,6 +123,7 @@ impl<'a> QModel<'a> {
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
         let emb = &self.embed;
+        let f32_res = !self.int_norm;
         let per_block = (ffn.len() / d.max(1)).max(1);
         for r0 in (0..rows).step_by(per_block) {
             let n = (rows - r0).min(per_block);
@@ -155,7 +157,8 @@ impl<'a> QModel<'a> {
                             y.saturating_add(zp).clamp(zp, hi)
                         } as i16;
                     }
-                    if let Some(slot) = rrow.get_mut(c) {
+                    // The int-norm scheme's residual stream is the codes themselves.
+                    if f32_res && let Some(slot) = rrow.get_mut(c) {
                         // `.max(0.0)` as libm's `fmaxf` gives it, without the call.
                         let y = i64_to_f32(acc) * scale;
                         *slot = if y.is_nan() || y < 0.0 { 0.0 } else { y };
@@ -224,39 +227,57 @@ impl<'a> QModel<'a> {
                     let ctx_rq = Requant::new(multiplier, shift);
                     let mut probs = [0i32; MAX_ROWS];
                     let mut z = [0f32; MAX_ROWS];
+                    // Int-norm files: integer softmax (uniform attention is integer already).
+                    let int_softmax = self.int_norm && !uniform;
+                    let score_rq =
+                        Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
+                    let mut scores = [0i64; MAX_ROWS];
+                    let mut exps = [0u32; MAX_ROWS];
                     for hd in 0..heads {
                         let off = hd * dh;
                         for (i, mask) in allow.iter().enumerate().take(out_rows) {
                             let mask = mask & row_mask(rows);
                             let qi = window(q, i * h + off, dh);
-                            attention_probs(
-                                mask,
-                                rows,
-                                uniform,
-                                |j| {
-                                    // |codes| <= 2^16 after the zero points: int64.
-                                    let kj = window(k, j * h + off, dh);
-                                    let acc = if let (true, Ok(a), Ok(b)) =
-                                        (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
-                                    {
-                                        // The paper's head size: four SMLALD, unrolled.
-                                        dot_i16_i64(a, b)
-                                    } else if zp0 {
-                                        dot_i16_i64(qi, kj)
-                                    } else {
-                                        let mut acc = 0i64;
-                                        for (a, b) in qi.iter().zip(kj) {
-                                            acc += i64::from(i32::from(*a) - a_q.zero_point)
-                                                * i64::from(i32::from(*b) - a_k.zero_point);
-                                        }
-                                        acc
-                                    };
-                                    i64_to_f32(acc) * alpha
-                                },
-                                &mut z,
-                                &mut probs,
-                                probe,
-                            );
+                            // |codes| <= 2^16 after the zero points: int64.
+                            let score = |j: usize| -> i64 {
+                                let kj = window(k, j * h + off, dh);
+                                if let (true, Ok(a), Ok(b)) =
+                                    (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
+                                {
+                                    // The paper's head size: four SMLALD, unrolled.
+                                    dot_i16_i64(a, b)
+                                } else if zp0 {
+                                    dot_i16_i64(qi, kj)
+                                } else {
+                                    let mut acc = 0i64;
+                                    for (a, b) in qi.iter().zip(kj) {
+                                        acc += i64::from(i32::from(*a) - a_q.zero_point)
+                                            * i64::from(i32::from(*b) - a_k.zero_point);
+                                    }
+                                    acc
+                                }
+                            };
+                            if int_softmax {
+                                attention_probs_int(
+                                    mask,
+                                    rows,
+                                    score,
+                                    score_rq,
+                                    (&mut scores, &mut exps),
+                                    &mut probs,
+                                    probe,
+                                );
+                            } else {
+                                attention_probs(
+                                    mask,
+                                    rows,
+                                    uniform,
+                                    |j| i64_to_f32(score(j)) * alpha,
+                                    &mut z,
+                                    &mut probs,
+                                    probe,
+                                );
+                            }
                             // p·v, PV_LANES outputs of the head per pass over the keys (the
                             // same sums in the same key order as one output at a time).
                             // Σ_j P_j <= 2^15 + rows/2 and |v - zp| <= 2^15 + 255: the sum
@@ -280,15 +301,22 @@ impl<'a> QModel<'a> {
             // 3. norm1(x + mix) → `k`.
             let a_n1 = pt(LayerPoint::Norm1);
             probe(Phase::Norm);
-            layer_norm_rows(
-                res_a,
-                (q, a_mix),
-                (layer.norms[0], layer.norms[1]),
-                (res_b, k, a_n1),
-                out_rows,
-                h,
-                row_f32,
-            );
+            if self.int_norm {
+                let o = norm_out(a_n1, layer.norm_shift[0]);
+                let gb = (layer.norms_int[0], layer.norms_int[1]);
+                let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
+                layer_norm_rows_int(&layer.int_norm[0], (x, q), gb, o, k, (out_rows, h), tmp);
+            } else {
+                layer_norm_rows(
+                    res_a,
+                    (q, a_mix),
+                    (layer.norms[0], layer.norms[1]),
+                    (res_b, k, a_n1),
+                    out_rows,
+                    h,
+                    row_f32,
+                );
+            }
             // 4. FFN: relu(linear1) → a hidden buffer, linear2 → `v`, several rows per kernel
             // call (so the kernel's row tiles reuse every weight word and each channel's set-up
             // is paid once per call). The hidden rows go to the context buffer, which is dead
@@ -310,6 +338,13 @@ impl<'a> QModel<'a> {
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.
             probe(Phase::Norm);
+            if self.int_norm {
+                let o = norm_out(pt(LayerPoint::Norm2), layer.norm_shift[1]);
+                let gb = (layer.norms_int[2], layer.norms_int[3]);
+                let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
+                layer_norm_rows_int(&layer.int_norm[1], (k, v), gb, o, x, (out_rows, h), tmp);
+                continue;
+            }
             layer_norm_rows(
                 res_b,
                 (v, a_fo),
@@ -424,6 +459,7 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
 
 /// The set bits of a 64-bit mask in ascending order (the keys a query may attend to): the
 /// low word first, each bit found with one count-trailing-zeros, so blocked keys cost nothing.
+#[derive(Clone, Copy)]
 struct MaskBits {
     lo: u32,
     hi: u32,
@@ -681,6 +717,73 @@ fn layer_norm_rows<const R: usize, const H: usize>(
             set(out, r * h + c, a_out.quantize(y) as i16);
         }
     }
+}
+
+/// The integer LayerNorm's output point `a` with shift `g`.
+fn norm_out(a: ActQuant, g: i32) -> NormOut {
+    NormOut {
+        zero_point: a.zero_point,
+        lo: a.qmin(),
+        hi: a.qmax(),
+        shift: g,
+    }
+}
+
+/// `rows` rows of the integer LayerNorm ([`crate::quant::intnorm::layer_norm_row`]) of
+/// `res + add` (codes, `h` per row) into `out`; `(gain, bias)` the I32 `G`, `B`.
+fn layer_norm_rows_int(
+    p: &NormQ,
+    (res, add): (&[i16], &[i16]),
+    (gain, bias): (LeI32s<'_>, LeI32s<'_>),
+    o: NormOut,
+    out: &mut [i16],
+    (rows, h): (usize, usize),
+    tmp: &mut [i32],
+) {
+    let rows_io = res
+        .chunks_exact(h.max(1))
+        .zip(add.chunks_exact(h.max(1)))
+        .zip(out.chunks_exact_mut(h.max(1)))
+        .take(rows);
+    // Aligned parameters (always, for a validated model in an aligned buffer): plain slices.
+    if let (Some(g), Some(b)) = (gain.as_i32s(), bias.as_i32s()) {
+        for ((r, m), dst) in rows_io {
+            let at = |v: &[i32], i: usize| v.get(i).copied().unwrap_or(0);
+            layer_norm_row(p, (r, m), (|i| at(g, i), |i| at(b, i)), o, dst, tmp);
+        }
+        return;
+    }
+    for ((r, m), dst) in rows_io {
+        layer_norm_row(p, (r, m), (|i| gain.get(i), |i| bias.get(i)), o, dst, tmp);
+    }
+}
+
+/// The int-norm scheme's attention probabilities of one query row: the allowed keys' int64
+/// scores into `scores`, then the integer softmax ([`softmax_q15`]); blocked keys get exactly 0.
+fn attention_probs_int(
+    mask: u64,
+    rows: usize,
+    score: impl Fn(usize) -> i64,
+    rq: Multiplier64,
+    (scores, exps): (&mut [i64; MAX_ROWS], &mut [u32; MAX_ROWS]),
+    probs: &mut [i32; MAX_ROWS],
+    probe: &mut impl FnMut(Phase),
+) {
+    for p in probs.iter_mut().take(rows) {
+        *p = 0;
+    }
+    let mask = mask & row_mask(rows);
+    if mask == 0 {
+        return;
+    }
+    for j in MaskBits::new(mask) {
+        if let Some(s) = scores.get_mut(j) {
+            *s = score(j);
+        }
+    }
+    probe(Phase::Softmax);
+    softmax_q15(MaskBits::new(mask), scores, rq, exps, probs);
+    probe(Phase::Attention);
 }
 
 #[inline]

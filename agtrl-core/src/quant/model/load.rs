@@ -5,11 +5,12 @@
 
 use super::schema::{NORM_TENSORS, sites};
 use super::{ACT_COLS, ActPoint, LayerPoint, PROB_ONE, QTensor, QuantLoadError, ScaleProblem};
-use super::{expected_int8_tensors, parse_int8_name};
+use super::{expected_int8_tensors_for, parse_int8_name};
 use crate::config::{AttentionKind, MAX_LAYERS, ModelConfig};
-use crate::format::{Container, LayerTensor, TensorKey, TensorView};
+use crate::format::{Container, LayerTensor, Precision, TensorKey, TensorView};
 use crate::le::{I16s, LeF32, LeI64s};
 use crate::quant::fixed::{ACC64_LIMIT, MAX_SHIFT_64, QuantizedMultiplier, quantize_multiplier};
+use crate::quant::intnorm::{NormQ, softmax_multiplier};
 use crate::quant::kernels::{I8s, LeI32s, LinearQ};
 use crate::quant::{ActQuant, BIAS64_LIMIT, BITS_8, BITS_16, acc_fits_i32};
 
@@ -71,6 +72,14 @@ pub struct QLayer<'a> {
     pub norms: [LeF32<'a>; 4],
     /// Requantization of `p·v` (Q15 × value units) to context units.
     pub ctx_requant: QuantizedMultiplier,
+    /// Int-norm files: the two integer LayerNorms' load-time constants (norm1, norm2).
+    pub int_norm: [NormQ; 2],
+    /// Int-norm files: `G`, `B` of norm1 then norm2 (I32 `[H]` each, same order as `norms`).
+    pub norms_int: [LeI32s<'a>; 4],
+    /// Int-norm files: the output shift `g` of norm1 and norm2.
+    pub norm_shift: [i32; 2],
+    /// Int-norm files: the softmax exponent's multiplier (`α·log2 e·2^12`).
+    pub score_rq: QuantizedMultiplier,
 }
 
 /// A validated zero-copy view of an int8 network (built once at load).
@@ -81,6 +90,7 @@ pub struct QModel<'a> {
     pub(super) embed: QEmbed<'a>,
     pub(super) layers: [QLayer<'a>; MAX_LAYERS],
     pub(super) head: QLinear<'a>,
+    pub(super) int_norm: bool,
 }
 
 fn find<'a>(c: &Container<'a>, t: QTensor) -> Option<TensorView<'a>> {
@@ -114,6 +124,11 @@ impl<'a> QModel<'a> {
     /// The first [`QuantLoadError`] found.
     pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
         let config = *c.config();
+        let int_norm = c.precision() == Precision::Int8IntNorm;
+        if int_norm && matches!(config.attention, AttentionKind::Mean) {
+            return Err(QuantLoadError::IntNormMean);
+        }
+        let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
         // 1. The table holds exactly the expected set: no unknown names, no duplicates.
         for (index, v) in c.tensors().enumerate() {
             let known = parse_int8_name(v.name)
@@ -180,6 +195,7 @@ impl<'a> QModel<'a> {
             embed: QEmbed::default(),
             layers: [QLayer::default(); MAX_LAYERS],
             head: QLinear::default(),
+            int_norm,
         };
         for s in sites(&config) {
             let w = get(QTensor::Values(s.weight))?;
@@ -289,7 +305,56 @@ impl<'a> QModel<'a> {
             .enumerate()
             .take(config.layers.min(MAX_LAYERS))
         {
+            if int_norm {
+                let shifts = LeI32s(get(QTensor::NormShifts)?);
+                let p = |lp| act(ActPoint::Layer(l as u8, lp));
+                // Largest |code − zero point|: 2^15 (16 bits) or 255 (8-bit affine), rounded up.
+                let point = |a: ActQuant| {
+                    let c = if a.bits == BITS_16 { 1 << 15 } else { 1 << 8 };
+                    (a.scale, a.zero_point, c)
+                };
+                let ins = [
+                    (act(ActPoint::layer_input(l)), p(LayerPoint::Mix)),
+                    (p(LayerPoint::Norm1), p(LayerPoint::FfnOut)),
+                ];
+                for (n, (res, add)) in ins.into_iter().enumerate() {
+                    let nq = NormQ::new(point(res), point(add), config.hidden, super::LN_EPS)
+                        .ok_or(QuantLoadError::IntNormScales { layer: l as u32 })?;
+                    let g = shifts.get(2 * l + n);
+                    let key = QTensor::Values(TensorKey::Layer(l as u8, NORM_TENSORS[2 * n]));
+                    let (gain, bias) = (
+                        LeI32s(get(key)?),
+                        LeI32s(get(QTensor::Values(TensorKey::Layer(
+                            l as u8,
+                            NORM_TENSORS[2 * n + 1],
+                        )))?),
+                    );
+                    for ch in 0..config.hidden {
+                        if !nq.channel_fits(gain.get(ch), bias.get(ch), g) {
+                            return Err(QuantLoadError::NormOverflow {
+                                tensor: key,
+                                channel: ch as u32,
+                            });
+                        }
+                    }
+                    layer.int_norm[n] = nq;
+                    layer.norm_shift[n] = g;
+                    layer.norms_int[2 * n] = gain;
+                    layer.norms_int[2 * n + 1] = bias;
+                }
+                if !matches!(config.attention, AttentionKind::Mean) {
+                    let dh = (config.hidden / config.heads.max(1)) as f64;
+                    let alpha = f64::from(p(LayerPoint::Query).scale)
+                        * f64::from(p(LayerPoint::Key).scale)
+                        / libm::sqrt(dh);
+                    layer.score_rq = softmax_multiplier(alpha)
+                        .ok_or(QuantLoadError::IntNormScales { layer: l as u32 })?;
+                }
+            }
             for (slot, t) in layer.norms.iter_mut().zip(NORM_TENSORS) {
+                if int_norm {
+                    break;
+                }
                 let key = QTensor::Values(TensorKey::Layer(l as u8, t));
                 let v = LeF32::new(get(key)?).unwrap_or_default();
                 for i in 0..v.len() {
@@ -319,6 +384,11 @@ impl<'a> QModel<'a> {
     /// The network's config.
     pub const fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// `true` for an int-norm file ([`Precision::Int8IntNorm`]): integer LayerNorm and softmax.
+    pub const fn int_norm(&self) -> bool {
+        self.int_norm
     }
 
     /// Quantization parameters of one activation point.

@@ -21,8 +21,8 @@ pub use error::{QuantLoadError, ScaleProblem, ScratchShortfall};
 pub use forward::{LN_EPS, Phase, for_each_acc_i16_reference};
 pub use load::{QEmbed, QLayer, QLinear, QModel};
 pub use schema::{
-    ACT_COLS, ACTIVATIONS, ActPoint, LayerPoint, LinearSite, POINTS_PER_LAYER, PROB_ONE, QTensor,
-    REQUANT_SUFFIX, SCALE_SUFFIX, activation_count, expected_int8_tensors, linear_sites,
-    parse_int8_name,
+    ACT_COLS, ACTIVATIONS, ActPoint, LayerPoint, LinearSite, NORM_SHIFTS, POINTS_PER_LAYER,
+    PROB_ONE, QTensor, REQUANT_SUFFIX, SCALE_SUFFIX, activation_count, expected_int8_tensors,
+    expected_int8_tensors_for, linear_sites, parse_int8_name,
 };
 pub use scratch::{FFN_ROWS, Int8Scratch};

@@ -11,6 +11,9 @@ use crate::format::{DType, LayerTensor, Shape, TensorKey};
 /// Name of the `[2 + 9 × layers, 3]` f32 tensor of activation `(scale, zero_point, bits)`
 /// triples, in [`ActPoint::index`] order.
 pub const ACTIVATIONS: &str = "quant.activations";
+/// Name of the `[layers, 2]` I32 tensor of integer-LayerNorm output shifts `g` (norm1, norm2 per
+/// layer) of an int-norm file ([`crate::format::Precision::Int8IntNorm`]).
+pub const NORM_SHIFTS: &str = "quant.norm_shifts";
 /// Columns of [`ACTIVATIONS`]: scale, zero point, bits.
 pub const ACT_COLS: usize = 3;
 /// Suffix of a weight's per-output-channel f32 scale tensor (`embed.weight.scale`).
@@ -119,6 +122,8 @@ pub enum QTensor {
     Requant(TensorKey),
     /// [`ACTIVATIONS`].
     Activations,
+    /// [`NORM_SHIFTS`] (int-norm files only).
+    NormShifts,
 }
 
 impl fmt::Display for QTensor {
@@ -128,6 +133,7 @@ impl fmt::Display for QTensor {
             Self::Scale(k) => write!(f, "{k}{SCALE_SUFFIX}"),
             Self::Requant(k) => write!(f, "{k}{REQUANT_SUFFIX}"),
             Self::Activations => f.write_str(ACTIVATIONS),
+            Self::NormShifts => f.write_str(NORM_SHIFTS),
         }
     }
 }
@@ -274,6 +280,17 @@ pub(super) const NORM_TENSORS: [LayerTensor; 4] = [
 pub fn expected_int8_tensors(
     config: &ModelConfig,
 ) -> impl Iterator<Item = (QTensor, DType, Shape)> + '_ {
+    expected_int8_tensors_for(config, false)
+}
+
+/// [`expected_int8_tensors`] of either int8 scheme: with `int_norm`
+/// ([`crate::format::Precision::Int8IntNorm`]) [`NORM_SHIFTS`] follows `quant.activations` and
+/// the LayerNorm weights and biases are I32 (the fixed-point `G_i`, `B_i` of
+/// [`crate::quant::intnorm`]) instead of F32.
+pub fn expected_int8_tensors_for(
+    config: &ModelConfig,
+    int_norm: bool,
+) -> impl Iterator<Item = (QTensor, DType, Shape)> + '_ {
     let shape = |dims: &[usize]| {
         let mut buf = [0u32; 2];
         for (b, d) in buf.iter_mut().zip(dims) {
@@ -287,6 +304,10 @@ pub fn expected_int8_tensors(
         shape(&[activation_count(config.layers.min(MAX_LAYERS)), ACT_COLS]),
     ));
     let layers = config.layers.min(MAX_LAYERS);
+    let shifts = int_norm
+        .then(|| (QTensor::NormShifts, DType::I32, shape(&[layers, 2])))
+        .into_iter();
+    let norm_dtype = if int_norm { DType::I32 } else { DType::F32 };
     let linear = sites(config).flat_map(move |s| {
         let requant = s
             .out_points
@@ -312,20 +333,25 @@ pub fn expected_int8_tensors(
             NORM_TENSORS.into_iter().map(move |t| {
                 (
                     QTensor::Values(TensorKey::Layer(l, t)),
-                    DType::F32,
+                    norm_dtype,
                     shape(&[config.hidden]),
                 )
             })
         }))
     });
     // Rank 1 and 2 shapes always exist, so the filter never drops an entry.
-    acts.chain(linear).filter_map(|(t, d, s)| Some((t, d, s?)))
+    acts.chain(shifts)
+        .chain(linear)
+        .filter_map(|(t, d, s)| Some((t, d, s?)))
 }
 
 /// Parse a stored name into a [`QTensor`] (`None` if it cannot be an int8 tensor at all).
 pub fn parse_int8_name(name: &str) -> Option<QTensor> {
     if name == ACTIVATIONS {
         return Some(QTensor::Activations);
+    }
+    if name == NORM_SHIFTS {
+        return Some(QTensor::NormShifts);
     }
     if let Some(base) = name.strip_suffix(SCALE_SUFFIX) {
         return TensorKey::parse(base).map(QTensor::Scale);
