@@ -31,7 +31,10 @@ fn exp2_is_within_one_unit_everywhere() {
     for x in 0..(16u32 << 12) {
         let got = exp2_neg_q15(x);
         let want = 32768.0 * (-f64::from(x) / 4096.0).exp2();
-        assert!((f64::from(got) - want).abs() <= 1.0, "x {x}: {got} vs {want}");
+        assert!(
+            (f64::from(got) - want).abs() <= 1.0,
+            "x {x}: {got} vs {want}"
+        );
         assert!(got <= prev, "not monotone at {x}");
         prev = got;
     }
@@ -40,7 +43,19 @@ fn exp2_is_within_one_unit_everywhere() {
 #[test]
 fn isqrt_is_the_floor_square_root() {
     let mut r = Rng::new(5);
-    let edges = [0u32, 1, 2, 3, 4, 15, 16, 17, 1 << 28, (1 << 30) - 1, u32::MAX];
+    let edges = [
+        0u32,
+        1,
+        2,
+        3,
+        4,
+        15,
+        16,
+        17,
+        1 << 28,
+        (1 << 30) - 1,
+        u32::MAX,
+    ];
     for v in edges.into_iter().chain((0..100_000).map(|_| r.next_u32())) {
         let s = isqrt_u32(v);
         assert!(u64::from(s) * u64::from(s) <= u64::from(v), "{v}");
@@ -73,8 +88,14 @@ fn softmax_is_within_its_bound() {
         let mut exps = [0u32; 64];
         let mut probs = [-7i32; 64];
         softmax_q15(0..n, &scores, rq, &mut exps, &mut probs);
-        let zmax = scores.iter().map(|s| *s as f64 * alpha).fold(f64::MIN, f64::max);
-        let ez: Vec<f64> = scores.iter().map(|s| (*s as f64 * alpha - zmax).exp()).collect();
+        let zmax = scores
+            .iter()
+            .map(|s| *s as f64 * alpha)
+            .fold(f64::MIN, f64::max);
+        let ez: Vec<f64> = scores
+            .iter()
+            .map(|s| (*s as f64 * alpha - zmax).exp())
+            .collect();
         let sum: f64 = ez.iter().sum();
         let mut total = 0i64;
         for j in 0..n {
@@ -83,7 +104,12 @@ fn softmax_is_within_its_bound() {
             let bound = 1.0 + 32768.0 * p * (2f64.powi(-10) + 2f64.powi(-15) * x);
             let err = (f64::from(probs[j]) - 32768.0 * p).abs();
             worst = worst.max(err / bound);
-            assert!(err <= bound, "t {t} key {j}/{n}: {} vs {}", probs[j], 32768.0 * p);
+            assert!(
+                err <= bound,
+                "t {t} key {j}/{n}: {} vs {}",
+                probs[j],
+                32768.0 * p
+            );
             total += i64::from(probs[j]);
         }
         assert!(total <= 32768 + n as i64 / 2, "sum {total}");
@@ -117,7 +143,11 @@ fn random_case(r: &mut Rng, t: usize) -> Case {
     };
     let (res, add) = (point(r), point(r));
     let code = |r: &mut Rng, p: (f32, i32, i64), amp: f32| -> i16 {
-        let (lo, hi) = if sixteen { (-32768, 32767) } else { (-128, 127) };
+        let (lo, hi) = if sixteen {
+            (-32768, 32767)
+        } else {
+            (-128, 127)
+        };
         let c = p.1 as f32 + (r.next_f32() - 0.5) * 2.0 * amp * (hi - lo) as f32 / 2.0;
         (c.round() as i32).clamp(lo, hi) as i16
     };
@@ -166,7 +196,14 @@ fn layer_norm_is_within_its_bound() {
         };
         let mut out = vec![0i16; c.h];
         let mut tmp = vec![0i32; c.h];
-        layer_norm_row(&p, (&c.r, &c.m), (|i| g[i], |i| b[i]), o, &mut out, &mut tmp);
+        layer_norm_row(
+            &p,
+            (&c.r, &c.m),
+            (|i| g[i], |i| b[i]),
+            o,
+            &mut out,
+            &mut tmp,
+        );
         // f64 reference.
         let x: Vec<f64> = (0..c.h)
             .map(|i| {
@@ -177,8 +214,8 @@ fn layer_norm_is_within_its_bound() {
         let mean = x.iter().sum::<f64>() / c.h as f64;
         let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / c.h as f64;
         let sd = (var + f64::from(LN_EPS)).sqrt();
-        let s_t = (f64::from(c.res.0) * c.res.2 as f64 + f64::from(c.add.0) * c.add.2 as f64)
-            / 32768.0;
+        let s_t =
+            (f64::from(c.res.0) * c.res.2 as f64 + f64::from(c.add.0) * c.add.2 as f64) / 32768.0;
         let sigma_t = var.sqrt() / s_t;
         for i in 0..c.h {
             let n = (x[i] - mean) / sd;
@@ -203,7 +240,9 @@ fn layer_norm_is_within_its_bound() {
             );
         }
     }
-    println!("layer norm: worst error / bound {worst:.3}, max error at σ_t > 1000: {max_codes} codes");
+    println!(
+        "layer norm: worst error / bound {worst:.3}, max error at σ_t > 1000: {max_codes} codes"
+    );
 }
 
 /// The loader's overflow check is exact at the edge: `|G|·N_max + |B| + 2^(g−1) < 2^31`.

@@ -112,11 +112,7 @@ pub fn report(model: &Model<'_>, sidecar: Option<serde_json::Value>) -> Report {
 pub fn render(r: &Report) -> String {
     let mut s = String::new();
     let c = &r.config;
-    let _ = writeln!(
-        s,
-        "format     agtrl v{} ({})",
-        r.version, r.precision
-    );
+    let _ = writeln!(s, "format     agtrl v{} ({})", r.version, r.precision);
     let _ = writeln!(
         s,
         "config     feat_dim {} hidden {} heads {} layers {} ffn {} n_actions {} max_rows {} attention {:?}",

@@ -8,8 +8,8 @@
 
 use agtrl_core::format::{Container, FORMAT_VERSION, Precision};
 use agtrl_export::calib::parse_samples;
-use agtrl_export::state_dict::StateDict;
 use agtrl_export::quantize::QuantOptions;
+use agtrl_export::state_dict::StateDict;
 use agtrl_export::{Format, export, export_with};
 
 const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures");
@@ -113,3 +113,51 @@ fn int_norm_overflow_is_rejected_at_load() {
         other => panic!("{other:?}"),
     }
 }
+
+/// `QModel::forward_int_norm` (no f32 residual buffers) gives the step's Q values bit for bit
+/// on the tiny fixture's observations, and refuses a float-norm model.
+#[test]
+fn int_norm_forward_without_residual_equals_the_step() {
+    use agtrl_core::quant::{Int8Scratch, ScratchShortfall};
+    let sd = tiny();
+    let calib = std::fs::read_to_string(format!("{DIR}/tiny_io.json")).unwrap();
+    let samples = parse_samples(&calib, &sd.config).unwrap();
+    let bytes = std::fs::read(format!("{DIR}/tiny.intnorm.agtrl")).unwrap();
+    let m = agtrl_core::model::Model::from_bytes(&bytes).unwrap();
+    let q = m.int8().unwrap();
+    assert!(q.int_norm());
+    let mut scratch: Box<TinyScratch> = Box::default();
+    let mut s8: Box<Int8Scratch<16, 8, 16>> = Box::new(Int8Scratch::new());
+    for s in &samples {
+        let obs: Vec<f32> = s.obs.iter().flatten().copied().collect();
+        let allow: Vec<u64> = s
+            .allow
+            .iter()
+            .map(|r| {
+                r.iter()
+                    .enumerate()
+                    .fold(0u64, |m, (k, b)| m | (u64::from(*b) << k))
+            })
+            .collect();
+        let want = agtrl_core::policy::step(&m, &obs, &allow, None, &mut scratch)
+            .unwrap()
+            .q
+            .to_vec();
+        let mut got = vec![0f32; want.len()];
+        q.forward_int_norm(&obs, &allow, &mut s8, &mut got, &mut |_| {})
+            .unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+    }
+    let plain = std::fs::read(format!("{DIR}/tiny.int8.agtrl")).unwrap();
+    let pm = agtrl_core::model::Model::from_bytes(&plain).unwrap();
+    let mut got = [0f32; 4];
+    let r = pm
+        .int8()
+        .unwrap()
+        .forward_int_norm(&[0.0; 6], &[1], &mut s8, &mut got, &mut |_| {});
+    assert_eq!(r, Err(ScratchShortfall::Residual));
+}
+
+/// The host scratch for the tiny model (16 rows, hidden 8, FFN 16, 4 actions).
+type TinyScratch = agtrl_core::scratch::Scratch<16, 8, 16, 4>;

@@ -106,5 +106,8 @@ fn int_norm_agrees_with_f32_on_recorded_spread_observations() {
         plain.mean_logit_error
     );
     // One 16-byte-aligned tensor more (the shifts); the LayerNorm tensors stay 4 bytes each.
-    assert!(bytes > plain_bytes && bytes <= plain_bytes + 48, "{bytes} vs {plain_bytes}");
+    assert!(
+        bytes > plain_bytes && bytes <= plain_bytes + 48,
+        "{bytes} vs {plain_bytes}"
+    );
 }

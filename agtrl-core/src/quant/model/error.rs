@@ -231,4 +231,7 @@ pub enum ScratchShortfall {
         /// Width needed.
         needed: usize,
     },
+    /// [`super::QModel::forward_int_norm`] was given a float-norm model, which needs the f32
+    /// residual buffers of [`super::QModel::forward`].
+    Residual,
 }

@@ -49,7 +49,8 @@ impl<'a> QModel<'a> {
     /// models) that carry the residual stream in f32: every LayerNorm reads its residual input
     /// exactly and writes its output both in f32 (the next residual) and as activation codes
     /// (the next matrix multiply's input). After the call `residual.0[r]` is row `r`'s final
-    /// hidden state. The caller (the step API) has validated the inputs; this function stays
+    /// hidden state (float-norm models; an int-norm model carries its residual stream in codes
+    /// and leaves both buffers untouched, see [`QModel::forward_int_norm`]). The caller (the step API) has validated the inputs; this function stays
     /// total regardless (short buffers are treated as zero-padded, never indexed out of bounds).
     ///
     /// # Errors
@@ -78,6 +79,40 @@ impl<'a> QModel<'a> {
         allow: &[u64],
         s: &mut Int8Scratch<R, H, F>,
         residual: (&mut [[f32; H]; R], &mut [[f32; H]; R]),
+        q_out: &mut [f32],
+        probe: &mut impl FnMut(Phase),
+    ) -> Result<(), ScratchShortfall> {
+        let (a, b) = residual;
+        self.run(obs, allow, s, (&mut a[..], &mut b[..]), q_out, probe)
+    }
+
+    /// The int-norm forward pass ([`crate::format::Precision::Int8IntNorm`] models) without
+    /// the f32 residual buffers, which that scheme does not use: the same bits as
+    /// [`QModel::forward_probed`] with `2·R·H·4` bytes less RAM (what a size-only firmware
+    /// needs).
+    ///
+    /// # Errors
+    /// As [`QModel::forward`]; [`ScratchShortfall::Residual`] for a float-norm model.
+    pub fn forward_int_norm<const R: usize, const H: usize, const F: usize>(
+        &self,
+        obs: &[f32],
+        allow: &[u64],
+        s: &mut Int8Scratch<R, H, F>,
+        q_out: &mut [f32],
+        probe: &mut impl FnMut(Phase),
+    ) -> Result<(), ScratchShortfall> {
+        if !self.int_norm {
+            return Err(ScratchShortfall::Residual);
+        }
+        self.run(obs, allow, s, (&mut [], &mut []), q_out, probe)
+    }
+
+    fn run<const R: usize, const H: usize, const F: usize>(
+        &self,
+        obs: &[f32],
+        allow: &[u64],
+        s: &mut Int8Scratch<R, H, F>,
+        residual: (&mut [[f32; H]], &mut [[f32; H]]),
         q_out: &mut [f32],
         probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
@@ -144,6 +179,22 @@ impl<'a> QModel<'a> {
                     .unwrap_or(&[]);
                 let bias = emb.bias.get(c);
                 let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                if !f32_res {
+                    // The int-norm scheme's residual stream is the codes themselves.
+                    let rows_out = x_rows.chunks_exact_mut(h.max(1));
+                    for (xin, xrow) in staged.chunks_exact(d.max(1)).zip(rows_out) {
+                        let acc = dot_i16_le_i64(xin, wrow, bias);
+                        if let Some(slot) = xrow.get_mut(c) {
+                            let y = rq.apply(acc);
+                            *slot = if zp16 {
+                                y.clamp(0, 32767)
+                            } else {
+                                y.saturating_add(zp).clamp(zp, hi)
+                            } as i16;
+                        }
+                    }
+                    continue;
+                }
                 let scale = a_in.scale * emb.w_scale.at(c);
                 let rows_out = x_rows.chunks_exact_mut(h.max(1)).zip(res_rows.iter_mut());
                 for (xin, (xrow, rrow)) in staged.chunks_exact(d.max(1)).zip(rows_out) {
@@ -157,8 +208,7 @@ impl<'a> QModel<'a> {
                             y.saturating_add(zp).clamp(zp, hi)
                         } as i16;
                     }
-                    // The int-norm scheme's residual stream is the codes themselves.
-                    if f32_res && let Some(slot) = rrow.get_mut(c) {
+                    if let Some(slot) = rrow.get_mut(c) {
                         // `.max(0.0)` as libm's `fmaxf` gives it, without the call.
                         let y = i64_to_f32(acc) * scale;
                         *slot = if y.is_nan() || y < 0.0 { 0.0 } else { y };
@@ -629,11 +679,11 @@ fn attention_probs(
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
 /// next residual) and quantized to the output point (the next matmul's input codes).
-fn layer_norm_rows<const R: usize, const H: usize>(
-    residual: &[[f32; H]; R],
+fn layer_norm_rows<const H: usize>(
+    residual: &[[f32; H]],
     b: (&[i16], ActQuant),
     (gain, bias): (LeF32<'_>, LeF32<'_>),
-    out: (&mut [[f32; H]; R], &mut [i16], ActQuant),
+    out: (&mut [[f32; H]], &mut [i16], ActQuant),
     rows: usize,
     h: usize,
     tmp: &mut [f32; H],
@@ -787,7 +837,7 @@ fn attention_probs_int(
 }
 
 #[inline]
-fn res_at<const R: usize, const H: usize>(res: &[[f32; H]; R], r: usize, c: usize) -> f32 {
+fn res_at<const H: usize>(res: &[[f32; H]], r: usize, c: usize) -> f32 {
     res.get(r)
         .and_then(|row| row.get(c))
         .copied()
