@@ -30,12 +30,17 @@ fn scratch_size_formula_holds() {
     }
     let sizes = [check!(8), check!(16), check!(32), check!(64)];
     // Linear in R: each extra row costs 3·H f32 + 1 f32 weight + 5·H i16 activation codes
-    // (format v2: int8-weight models keep 16-bit activation codes).
-    assert_eq!(sizes[1] - sizes[0], 8 * (4 * (3 * 32 + 1) + 2 * 5 * 32));
+    // (format v2: int8-weight models keep 16-bit activation codes) + one i64 score (the
+    // int-norm softmax's).
+    assert_eq!(sizes[1] - sizes[0], 8 * (4 * (3 * 32 + 1) + 2 * 5 * 32 + 8));
     // The FFN buffer holds FFN_ROWS = 4 rows (the int8 kernel's row tile).
     assert_eq!(
         size_of::<Int8Scratch<16, 32, 64>>(),
-        2 * (5 * 16 * 32 + 4 * 64) + 4 * 32
+        8 * 16 + 2 * (5 * 16 * 32 + 4 * 64) + 4 * 32
+    );
+    assert_eq!(
+        Int8Scratch::<16, 32, 64>::SIZE_BYTES,
+        size_of::<Int8Scratch<16, 32, 64>>()
     );
     println!("Model<'_>: {} bytes on this host", size_of::<Model<'_>>());
 }

@@ -199,7 +199,7 @@ fn layer_norm_is_within_its_bound() {
         layer_norm_row(
             &p,
             (&c.r, &c.m),
-            (|i| g[i], |i| b[i]),
+            g.iter().copied().zip(b.iter().copied()),
             o,
             &mut out,
             &mut tmp,

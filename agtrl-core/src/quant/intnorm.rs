@@ -8,13 +8,15 @@
 //!    `2^15` or `2^7`), `a_r = round(2^14·s_r/s_t)`, `a_m = round(2^14·s_m/s_t)` (computed at load
 //!    in f64, [`NormQ::new`]); `t_i = (a_r·(r_i − z_r) + a_m·(m_i − z_m) + 2^13) >> 14`, so
 //!    `|t_i| <= 2^15 + 1` in int32 (`a_r·c_r + a_m·c_m <= 2^29 + 2^15`).
-//! 2. **Mean and variance.** `μ = ⌊(Σ t_i + ⌊H/2⌋) / H⌋`, `d_i = t_i − μ` (`|d_i| < 2^16`, so
-//!    `d_i²` is exact in `u32`), `V = Σ d_i² + ε_H` in `u64` with `ε_H = round(H·ε / s_t²)`
-//!    (at least 1): `V = H·(σ_t² + ε/s_t²)`, PyTorch's biased variance plus epsilon.
+//! 2. **Mean and variance.** `μ = ⌊(Σ t_i + ⌊H/2⌋) / H⌋`, `d_i = t_i − μ` (`|d_i| < 2^16`),
+//!    `V = Σ d_i² + ε_H` with `ε_H = max(1, round(H·ε / s_t²))`: `V = H·(σ_t² + ε/s_t²)`,
+//!    PyTorch's biased variance plus epsilon. `Σ d_i²` is `Σ t_i² − 2μ Σ t_i + H μ²`, exact in
+//!    int64, from sums taken in the same pass as `t`.
 //! 3. **Inverse standard deviation.** `V` shifted by an even amount `2e` into `[2^28, 2^30)`,
-//!    `S = ⌊√(V·4^e)⌋` in `[2^14, 2^15)` (bitwise integer square root), then one division per
-//!    row: `M₀ = ⌊√H·2^16 · 2^26 / S⌋`, normalised to a 15-bit `M` and a shift, so that
-//!    `n_i = d_i·M >> sh ≈ 2^13 · (t_i − mean) / σ` (**Q13**) with `|n_i| <= N_max ≈ √H·2^13`.
+//!    `S = ⌊√(V·4^e)⌋` in `[2^14, 2^15)` (bitwise integer square root), then one u32 division
+//!    per row: `M₀ = ⌊√H·2^(16+k) / S⌋` (`√H·2^(16+k)` normalised into `[2^30, 2^31)` at load),
+//!    shifted to a 15-bit `M`, so that `n_i = (t_i·M − μ·M + 2^(sh−1)) >> sh ≈ 2^13 (t_i − mean)/σ`
+//!    (**Q13**) with `|n_i| <= N_max ≈ √H·2^13`.
 //! 4. **Affine and requantization.** Per channel `G_i = round(gain_i / s_out · 2^(g − 13))` and
 //!    `B_i = round(bias_i / s_out · 2^g)` are stored in the file (I32), with one shift `g` per
 //!    norm chosen by the exporter as large as `|G_i|·N_max + |B_i| + 2^(g−1) < 2^31` allows (the
@@ -205,6 +207,10 @@ pub struct NormQ {
     pub eps_h: u64,
     /// `⌊√H · 2^16⌋`.
     pub sqrt_h_q16: u32,
+    /// `sqrt_h_q16 << sqrt_h_shift`, in `[2^30, 2^31)`.
+    pub sqrt_h_norm: u32,
+    /// The shift that normalises `sqrt_h_q16`.
+    pub sqrt_h_shift: i32,
     /// Bound on `|n_i|` (Q13), for the per-channel overflow check.
     pub n_max: u32,
 }
@@ -212,10 +218,11 @@ pub struct NormQ {
 impl NormQ {
     /// Constants of a LayerNorm over `h` channels whose input is residual codes at
     /// `(s_r, z_r)` with largest `|code − z|` `c_r` plus branch codes at `(s_m, z_m, c_m)`, with
-    /// LayerNorm epsilon `eps`. `None` if a scale is not finite and positive or `h` is 0.
+    /// LayerNorm epsilon `eps`. `None` if a scale is not finite and positive or `h` is not in
+    /// `1..=1024`.
     pub fn new(res: (f32, i32, i64), add: (f32, i32, i64), h: usize, eps: f32) -> Option<Self> {
         let (sr, sm) = (f64::from(res.0), f64::from(add.0));
-        if !(sr.is_finite() && sm.is_finite() && sr > 0.0 && sm > 0.0) || h == 0 || h > 1 << 20 {
+        if !(sr.is_finite() && sm.is_finite() && sr > 0.0 && sm > 0.0) || h == 0 || h > 1024 {
             return None;
         }
         let st = (sr * res.2 as f64 + sm * add.2 as f64) / f64::from(1u32 << 15);
@@ -224,6 +231,8 @@ impl NormQ {
         let eps_h = libm::round(h as f64 * f64::from(eps) / (st * st))
             .clamp(1.0, (1u64 << 40) as f64) as u64;
         let sqrt_h_q16 = isqrt_u64((h as u64) << 32) as u32;
+        let sqrt_h_shift = sqrt_h_q16.leading_zeros() as i32 - 1;
+        let sqrt_h_norm = sqrt_h_q16 << sqrt_h_shift;
         // |n| <= √H·2^13·(1 + 2^-13) + 1: see the module doc.
         let n_max = ((u64::from(sqrt_h_q16) + 1) * ((1 << NORM_FRAC_BITS) + 1) >> 16) as u32 + 2;
         // The common scale keeps |t| <= 2^15 + 1 (module doc).
@@ -237,6 +246,8 @@ impl NormQ {
             z_add: add.1,
             eps_h,
             sqrt_h_q16,
+            sqrt_h_norm,
+            sqrt_h_shift,
             n_max,
         })
     }
@@ -269,13 +280,14 @@ pub struct NormOut {
 }
 
 /// The integer LayerNorm of one row (module doc, steps 1–4): `res`, `add` and `out` hold `h`
-/// codes each, `gain` / `bias` the per-channel `G_i` / `B_i` (read through `at`), `tmp` at least
-/// `h` entries of scratch.
+/// codes each, `params` yields the per-channel `(G_i, B_i)`, `tmp` at least `h` entries of
+/// scratch. Two passes over the row: the common-scale values with their sum and sum of squares,
+/// then the normalised, scaled and requantized outputs.
 #[inline]
 pub fn layer_norm_row(
     p: &NormQ,
     (res, add): (&[i16], &[i16]),
-    (gain, bias): (impl Fn(usize) -> i32, impl Fn(usize) -> i32),
+    params: impl Iterator<Item = (i32, i32)>,
     o: NormOut,
     out: &mut [i16],
     tmp: &mut [i32],
@@ -284,28 +296,32 @@ pub fn layer_norm_row(
     if h == 0 {
         return;
     }
-    // 1. t_i at the common scale, and their sum (|Σ t| <= H·(2^15 + 1) < 2^31).
+    // 1. t_i at the common scale, Σ t (|Σ t| <= 1024·(2^15 + 1) < 2^31) and Σ t² (u64).
     let mut sum = 0i32;
+    let mut sq = 0u64;
     for ((t, r), m) in tmp.iter_mut().zip(res).zip(add).take(h) {
         // a_r·c_r + a_m·c_m <= 2^29 + 2^15 (checked at load): no wrap on a validated model.
         let x = p
             .a_res
             .wrapping_mul(i32::from(*r) - p.z_res)
             .wrapping_add(p.a_add.wrapping_mul(i32::from(*m) - p.z_add));
-        *t = x.wrapping_add(1 << 13) >> 14;
-        sum = sum.wrapping_add(*t);
+        let v = x.wrapping_add(1 << 13) >> 14;
+        *t = v;
+        sum = sum.wrapping_add(v);
+        // |t| <= 2^15 + 1: the square is exact in u32.
+        let a = v.unsigned_abs();
+        sq += u64::from(a.wrapping_mul(a));
     }
-    // 2. Rounded mean, deviations, variance (+ ε) in u64.
+    // 2. Rounded mean; Σ (t − μ)² = Σ t² − 2μ Σ t + H μ², exact in i64; plus ε.
     let hi = h as i32;
-    let mean = (sum + hi / 2).div_euclid(hi);
-    let mut var = 0u64;
-    for t in tmp.iter_mut().take(h) {
-        *t -= mean;
-        let d = t.unsigned_abs();
-        var += u64::from(d.wrapping_mul(d));
-    }
-    let v = (var + p.eps_h).max(1);
-    // 3. V·4^e in [2^28, 2^30), its square root, and the row's multiplier M·2^-sh.
+    let mean = sum.wrapping_add(hi / 2).div_euclid(hi);
+    let (mu, s1) = (i64::from(mean), i64::from(sum));
+    let dev = (sq as i64)
+        .wrapping_sub(2 * mu * s1)
+        .wrapping_add(i64::from(hi) * mu * mu);
+    let v = (dev.max(0) as u64).saturating_add(p.eps_h).max(1);
+    // 3. V·4^e in [2^28, 2^30), its square root S in [2^14, 2^15), and the row's multiplier:
+    //    n = d·√H·2^(13+e)/S = d·m >> sh with √H = sqrt_h_norm·2^-(16+sqrt_h_shift).
     let bits = 64 - v.leading_zeros() as i32;
     let (vn, e) = if bits <= 30 {
         let e = (30 - bits) / 2;
@@ -314,29 +330,38 @@ pub fn layer_norm_row(
         let e = (bits - 29) / 2;
         (v >> (2 * e), -e)
     };
-    let s = u64::from(isqrt_u32(vn as u32).max(1));
-    let m0 = (u64::from(p.sqrt_h_q16) << 26) / s;
-    let z = (64 - m0.leading_zeros() as i32 - 15).max(0);
-    let m = (m0 >> z) as i32;
-    // sh is in -4..=23 for V in [1, 2^43] (module doc); the clamp keeps the shifts total.
-    let sh = (29 - e - z).clamp(-8, 31);
+    let s = isqrt_u32(vn as u32).max(1);
+    // sqrt_h_norm in [2^30, 2^31) and S in [2^14, 2^15): m0 in (2^15, 2^17]; m = m0 >> z.
+    let m0 = p.sqrt_h_norm / s;
+    let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
+    let mut m = (m0 >> z) as i32;
+    let mut sh = 3 - e + p.sqrt_h_shift - z;
+    if sh < 0 {
+        // Only for a near-zero variance (tiny d): the left shift cannot overflow.
+        m = m.wrapping_shl((-sh) as u32);
+        sh = 0;
+    }
+    let sh = sh.min(31) as u32;
+    // d·m = t·m − μ·m, wrapping: the true d·m fits in i32 (|d| < 2^16, m < 2^15).
+    let rnd = if sh > 0 { 1i32 << (sh - 1) } else { 0 };
+    let off = mean.wrapping_mul(m).wrapping_sub(rnd);
     // 4. n_i (Q13), the affine and the output code.
-    let (g, zp) = (o.shift, o.zero_point);
-    let round = if g > 0 { 1i32 << (g - 1) } else { 0 };
-    for (i, (d, slot)) in tmp.iter().zip(out.iter_mut()).take(h).enumerate() {
-        // |d| < 2^16 and m < 2^15: the product fits in i32.
-        let prod = d.wrapping_mul(m);
-        let n = if sh > 0 {
-            prod.wrapping_add(1 << (sh - 1)) >> sh
-        } else {
-            prod.wrapping_shl((-sh) as u32)
-        };
-        let y = n
-            .wrapping_mul(gain(i))
-            .wrapping_add(bias(i))
-            .wrapping_add(round)
-            >> g;
-        *slot = y.saturating_add(zp).clamp(o.lo, o.hi) as i16;
+    let g = o.shift.clamp(0, 31) as u32;
+    let rg = if g > 0 { 1i32 << (g - 1) } else { 0 };
+    let rows = tmp.iter().zip(out.iter_mut()).zip(params).take(h);
+    let y = |t: i32, (gi, bi): (i32, i32)| {
+        let n = t.wrapping_mul(m).wrapping_sub(off) >> sh;
+        n.wrapping_mul(gi).wrapping_add(bi).wrapping_add(rg) >> g
+    };
+    if o.zero_point == 0 && o.lo == -32768 && o.hi == 32767 {
+        // The 16-bit point with zero point 0 (the exporter's default): one `SSAT`.
+        for ((t, slot), gb) in rows {
+            *slot = y(*t, gb).clamp(-32768, 32767) as i16;
+        }
+    } else {
+        for ((t, slot), gb) in rows {
+            *slot = y(*t, gb).saturating_add(o.zero_point).clamp(o.lo, o.hi) as i16;
+        }
     }
 }
 

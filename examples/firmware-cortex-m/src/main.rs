@@ -55,6 +55,8 @@ macro_rules! include_aligned {
 static MODEL_F32: &[u8] = include_aligned!("model_f32.agtrl");
 #[cfg(agtrl_int8)]
 static MODEL_INT8: &[u8] = include_aligned!("model_int8.agtrl");
+#[cfg(agtrl_intnorm)]
+static MODEL_INTNORM: &[u8] = include_aligned!("model_intnorm.agtrl");
 static OBS_R8: &[u8] = include_aligned!("obs_r8.bin");
 static OBS_R16: &[u8] = include_aligned!("obs_r16.bin");
 
@@ -290,7 +292,7 @@ fn fnv(codes: &[i16]) -> u32 {
 /// Runs before the policy steps (its ~10 KiB of buffers live on the stack of this
 /// never-inlined call, which the steps' painted-stack measurement does not see).
 #[inline(never)]
-fn profile_int8(model: &Model<'_>, rec: &Recorded<'_>, region: &mut u32) -> bool {
+fn profile_int8(prec: &str, model: &Model<'_>, rec: &Recorded<'_>, region: &mut u32) -> bool {
     use agtrl_core::quant::{ActPoint, Int8Scratch, LayerPoint, OutCodes, Phase};
     let Some(q) = model.int8() else {
         return true;
@@ -316,7 +318,9 @@ fn profile_int8(model: &Model<'_>, rec: &Recorded<'_>, region: &mut u32) -> bool
         ),
         ("linear2", &layer.linear2.linear, LayerPoint::FfnOut, false),
     ];
-    for (name, lin, point, relu) in cases {
+    // The kernels are the same weights in both int8 files: measured once, for "int8".
+    let cases = if prec == "int8" { &cases[..] } else { &[] };
+    for &(name, lin, point, relu) in cases {
         let a = q.activation(ActPoint::Layer(0, point));
         let (k, n) = (lin.in_features, lin.out_features);
         let x = b.x.get(..PROFILE_ROWS * k).unwrap_or(&[]);
@@ -393,7 +397,8 @@ fn profile_int8(model: &Model<'_>, rec: &Recorded<'_>, region: &mut u32) -> bool
     *region += len as u32;
     let letters = core::str::from_utf8(seq.get(..len).unwrap_or(&[])).unwrap_or("?");
     hprintln!(
-        "AGTRL phases rows={} k=0 first={} regions={} q={} seq={}",
+        "AGTRL phases prec={} rows={} k=0 first={} regions={} q={} seq={}",
+        prec,
         PROFILE_ROWS,
         first,
         len,
@@ -429,18 +434,24 @@ fn main() -> ! {
         ("f32", MODEL_F32),
         #[cfg(agtrl_int8)]
         ("int8", MODEL_INT8),
+        #[cfg(agtrl_intnorm)]
+        ("int8n", MODEL_INTNORM),
     ];
     if models.is_empty() {
         hprintln!("AGTRL error no model embedded (feature f32 off and no int8 model)");
         ok = false;
     }
     // The kernel-only measurement and the phase profile first (see `profile_int8`).
-    #[cfg(agtrl_int8)]
-    match Model::from_bytes(MODEL_INT8) {
-        Ok(model) => ok &= profile_int8(&model, &r16, &mut region),
-        Err(e) => {
-            hprintln!("AGTRL error prec=int8 load: {}", e);
-            ok = false;
+    for &(prec, bytes) in models {
+        if prec == "f32" {
+            continue;
+        }
+        match Model::from_bytes(bytes) {
+            Ok(model) => ok &= profile_int8(prec, &model, &r16, &mut region),
+            Err(e) => {
+                hprintln!("AGTRL error prec={} load: {}", prec, e);
+                ok = false;
+            }
         }
     }
     for &(prec, bytes) in models {

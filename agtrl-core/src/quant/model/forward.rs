@@ -134,6 +134,7 @@ impl<'a> QModel<'a> {
         let dh = h / heads;
         // Flat views of the scratch, each `rows × width`, row stride = the *model* width.
         let Int8Scratch {
+            scores,
             x,
             q,
             k,
@@ -281,8 +282,6 @@ impl<'a> QModel<'a> {
                     let int_softmax = self.int_norm && !uniform;
                     let score_rq =
                         Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
-                    let mut scores = [0i64; MAX_ROWS];
-                    let mut exps = [0u32; MAX_ROWS];
                     for hd in 0..heads {
                         let off = hd * dh;
                         for (i, mask) in allow.iter().enumerate().take(out_rows) {
@@ -313,7 +312,7 @@ impl<'a> QModel<'a> {
                                     rows,
                                     score,
                                     score_rq,
-                                    (&mut scores, &mut exps),
+                                    (&mut scores[..], &mut z),
                                     &mut probs,
                                     probe,
                                 );
@@ -798,27 +797,30 @@ fn layer_norm_rows_int(
     // Aligned parameters (always, for a validated model in an aligned buffer): plain slices.
     if let (Some(g), Some(b)) = (gain.as_i32s(), bias.as_i32s()) {
         for ((r, m), dst) in rows_io {
-            let at = |v: &[i32], i: usize| v.get(i).copied().unwrap_or(0);
-            layer_norm_row(p, (r, m), (|i| at(g, i), |i| at(b, i)), o, dst, tmp);
+            let params = g.iter().copied().zip(b.iter().copied());
+            layer_norm_row(p, (r, m), params, o, dst, tmp);
         }
         return;
     }
     for ((r, m), dst) in rows_io {
-        layer_norm_row(p, (r, m), (|i| gain.get(i), |i| bias.get(i)), o, dst, tmp);
+        let params = (0..h).map(|i| (gain.get(i), bias.get(i)));
+        layer_norm_row(p, (r, m), params, o, dst, tmp);
     }
 }
 
 /// The int-norm scheme's attention probabilities of one query row: the allowed keys' int64
-/// scores into `scores`, then the integer softmax ([`softmax_q15`]); blocked keys get exactly 0.
+/// scores into the scratch's `scores` (`rows` entries), then the integer softmax
+/// ([`softmax_q15`]) with `z` as its exponent scratch; blocked keys get exactly 0.
 fn attention_probs_int(
     mask: u64,
     rows: usize,
     score: impl Fn(usize) -> i64,
     rq: Multiplier64,
-    (scores, exps): (&mut [i64; MAX_ROWS], &mut [u32; MAX_ROWS]),
+    (scores, z): (&mut [i64], &mut [f32; MAX_ROWS]),
     probs: &mut [i32; MAX_ROWS],
     probe: &mut impl FnMut(Phase),
 ) {
+    let exps: &mut [u32; MAX_ROWS] = bytemuck::cast_mut(z);
     for p in probs.iter_mut().take(rows) {
         *p = 0;
     }

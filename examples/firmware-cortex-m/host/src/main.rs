@@ -4,8 +4,8 @@
 //! agtrl-fw-host gen   DIR [--safetensors FILE] export model_f32.agtrl and model_int8.agtrl
 //!                                              with agtrl-export and record the observations
 //!                                              obs_r8.bin / obs_r16.bin
-//! agtrl-fw-host check DIR QEMU_LOG [--expected EXPECTED.md --key TARGET [--flash N]
-//!                     [--ram N] [--tolerance 0.25]]
+//! agtrl-fw-host check DIR QEMU_LOG [--size-only] [--expected EXPECTED.md --key TARGET
+//!                     [--flash N] [--ram N] [--tolerance 0.25]]
 //!                                              recompute every step on the host with agtrl-core
 //!                                              and compare with the firmware bit for bit; print
 //!                                              instructions per step / per MAC
@@ -39,7 +39,8 @@ use agtrl_env::policy::{ScriptedKind, ScriptedPolicy};
 use agtrl_env::{MultiAgentEnv, ObsView};
 use agtrl_export::calib::Sample;
 use agtrl_export::state_dict::{StateDict, Tensor};
-use agtrl_export::{Format, export};
+use agtrl_export::quantize::QuantOptions;
+use agtrl_export::{Format, export, export_with};
 
 /// Row counts the firmware runs (its instruction counts are reported for these).
 const ROW_COUNTS: [usize; 2] = [8, 16];
@@ -65,7 +66,8 @@ fn main() -> ExitCode {
         Some("gen") => gen_cmd(&args[1..]),
         Some("check") => check_cmd(&args[1..]),
         _ => Err("usage: agtrl-fw-host gen DIR [--safetensors FILE] | check DIR QEMU_LOG \
-                  [--expected FILE --key TARGET [--flash BYTES] [--ram BYTES] [--tolerance FRACTION]]"
+                  [--size-only] [--expected FILE --key TARGET [--flash BYTES] [--ram BYTES] \
+                  [--tolerance FRACTION]]"
             .into()),
     };
     match result {
@@ -278,6 +280,13 @@ fn gen_cmd(args: &[String]) -> Result<(), Error> {
     std::fs::write(dir.join("model_f32.agtrl"), &f32_model.bytes)?;
     let int8_model = export(&sd, Format::Int8, &samples)?;
     std::fs::write(dir.join("model_int8.agtrl"), &int8_model.bytes)?;
+    // The same weights and calibration with integer LayerNorm and softmax (`--int-norm`).
+    let opts = QuantOptions {
+        int_norm: true,
+        ..QuantOptions::default()
+    };
+    let int_norm_model = export_with(&sd, Format::Int8, &samples, &opts)?;
+    std::fs::write(dir.join("model_intnorm.agtrl"), &int_norm_model.bytes)?;
     println!(
         "gen: {} (feat_dim {f}, {a} actions; f32 model {} bytes, int8 model {} bytes calibrated \
          on {CALIB_STEPS} recorded steps; {STEPS} recorded steps for R = {ROW_COUNTS:?})",
@@ -355,6 +364,11 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
         Some(b) => Some(Model::from_bytes(b).map_err(|e| format!("int8 model: {e}"))?),
         None => None,
     };
+    let int_norm_bytes = std::fs::read(dir.join("model_intnorm.agtrl")).ok();
+    let int_norm_model = match &int_norm_bytes {
+        Some(b) => Some(Model::from_bytes(b).map_err(|e| format!("int-norm model: {e}"))?),
+        None => None,
+    };
     let config = *f32_model.config();
 
     // Plugin counts, by region index.
@@ -415,8 +429,13 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
     if steps.is_empty() {
         return Err("no 'AGTRL step' lines in the QEMU log".into());
     }
-    if int8_bytes.is_some() && !steps.keys().any(|(p, _)| p == "int8") {
+    // The size-only image runs the int-norm model alone.
+    let size_only = args.iter().any(|a| a == "--size-only");
+    if !size_only && int8_bytes.is_some() && !steps.keys().any(|(p, _)| p == "int8") {
         return Err("an int8 model was generated but the firmware ran no int8 step".into());
+    }
+    if int_norm_bytes.is_some() && !steps.keys().any(|(p, _)| p == "int8n") {
+        return Err("an int-norm model was generated but the firmware ran no int8n step".into());
     }
 
     let mut mismatches = 0usize;
@@ -437,6 +456,12 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
             let (greedy, q_bits) = match prec.as_str() {
                 "f32" => host_step(&f32_model, r)?,
                 "int8" => host_step(int8_model.as_ref().ok_or("int8 step but no int8 model")?, r)?,
+                "int8n" => host_step(
+                    int_norm_model
+                        .as_ref()
+                        .ok_or("int-norm step but no int-norm model")?,
+                    r,
+                )?,
                 other => return Err(format!("unknown precision '{other}'").into()),
             };
             if greedy != s.greedy || q_bits != s.q_bits {
@@ -468,8 +493,18 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
     }
     // The kernel-only regions and the phase profile (int8 images only).
     let kernels = kernel_report(&log, &counts, overhead.unwrap_or(0), int8_model.as_ref())?;
-    if let Some(q) = &int8_model {
-        phase_report(&log, &counts, overhead.unwrap_or(0), q, &dir, &steps)?;
+    let mut phase_metrics = Vec::new();
+    for (prec, m) in [("int8", &int8_model), ("int8n", &int_norm_model)] {
+        if let Some(q) = m {
+            phase_metrics.extend(phase_report(
+                &log,
+                &counts,
+                overhead.unwrap_or(0),
+                (prec, q),
+                &dir,
+                &steps,
+            )?);
+        }
     }
     print!("{report}");
     println!(
@@ -511,6 +546,9 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
         }
         for (name, insns) in &kernels {
             measured.insert(format!("insns {key} kernel {name}"), *insns as f64);
+        }
+        for (name, insns) in &phase_metrics {
+            measured.insert(format!("insns {key} {name}"), *insns as f64);
         }
         for ((prec, rows), bytes) in &stacks {
             measured.insert(format!("stack {key} {prec} {rows}"), *bytes as f64);
@@ -635,12 +673,15 @@ fn phase_report(
     log: &str,
     counts: &BTreeMap<u64, u64>,
     overhead: u64,
-    model: &Model<'_>,
+    (prec, model): (&str, &Model<'_>),
     dir: &Path,
     steps: &BTreeMap<(String, usize), Vec<FwStep>>,
-) -> Result<(), Error> {
-    let Some(line) = log.lines().find(|l| l.starts_with("AGTRL phases ")) else {
-        return Ok(());
+) -> Result<Vec<(String, u64)>, Error> {
+    // Lines without `prec=` are the float-norm int8 model's.
+    let Some(line) = log.lines().find(|l| {
+        l.starts_with("AGTRL phases ") && parse_kv(l).get("prec").copied().unwrap_or("int8") == prec
+    }) else {
+        return Ok(Vec::new());
     };
     let kv = parse_kv(line);
     let get = |k: &str| {
@@ -664,8 +705,8 @@ fn phase_report(
     let names = [
         ('D', "dense (int8 linear layers: MACs, requantize, store)"),
         ('A', "attention (q·k scores, p·v, their requantization)"),
-        ('S', "softmax (expf, sum, Q15 probabilities)"),
-        ('N', "LayerNorm (f32) + requantize"),
+        ('S', "softmax (expf or integer exp2, sum, Q15 probabilities)"),
+        ('N', "LayerNorm (f32 or integer) + requantize"),
         ('E', "input quantization + embedding"),
         ('R', "rest (entry, exit)"),
     ];
@@ -679,25 +720,53 @@ fn phase_report(
     }
     let total: u64 = sum.values().sum();
     let plain = steps
-        .get(&("int8".to_string(), rows))
+        .get(&(prec.to_string(), rows))
         .and_then(|s| s.first())
         .and_then(|s| counts.get(&s.region))
         .map(|c| c.saturating_sub(overhead));
     println!(
-        "phase profile: one int8 forward, R = {rows}, record 0 ({} regions, Q values equal the host's); sum {total} instructions (the plain step of record 0: {})",
+        "phase profile: one {prec} forward, R = {rows}, record 0 ({} regions, Q values equal the host's); sum {total} instructions (the plain step of record 0: {})",
         seq.len(),
         plain.map_or("-".to_string(), |p| p.to_string())
     );
-    println!("| phase | instructions | share |");
-    println!("|---|---:|---:|");
-    for (c, name) in names {
-        let n = sum.get(&c).copied().unwrap_or(0);
+    // MACs per phase: dense = every int8-weight linear layer but the embedding; attention =
+    // q·k and p·v; embedding = feat_dim × hidden per row.
+    let c = model.config();
+    let all = macs_computed(prec, c, rows);
+    let embed_macs = rows * c.feat_dim * c.hidden;
+    let (h, l) = (c.hidden, c.layers);
+    let attn_macs = if l > 0 {
+        (l - 1) * 2 * rows * rows * h + 2 * rows * h
+    } else {
+        0
+    };
+    let dense_macs = all - embed_macs - attn_macs;
+    println!("| phase | instructions | share | MACs | instr/MAC |");
+    println!("|---|---:|---:|---:|---:|");
+    for (ch, name) in names {
+        let n = sum.get(&ch).copied().unwrap_or(0);
+        let m = match ch {
+            'D' => dense_macs,
+            'A' => attn_macs,
+            'E' => embed_macs,
+            _ => 0,
+        };
+        let per = if m > 0 {
+            format!("{:.3}", n as f64 / m as f64)
+        } else {
+            "-".into()
+        };
         println!(
-            "| {name} | {n} | {:.1} % |",
+            "| {name} | {n} | {:.1} % | {m} | {per} |",
             100.0 * n as f64 / total.max(1) as f64
         );
     }
-    Ok(())
+    // The recorded phase totals (checked against EXPECTED.md like the step counts).
+    let mut out = Vec::new();
+    for (ch, tag) in [('D', "dense"), ('A', "attention"), ('S', "softmax"), ('N', "norm"), ('E', "embed")] {
+        out.push((format!("phase {prec} {rows} {tag}"), sum.get(&ch).copied().unwrap_or(0)));
+    }
+    Ok(out)
 }
 
 /// Compares measured numbers with the recorded lines `METRIC KEY [QUALIFIERS..] VALUE` of

@@ -1,0 +1,194 @@
+//! Size-only image: agtrl-core, one int8 model and nothing else — no self-test, no second
+//! model, no profile, no f32 path. The int-norm model (integer LayerNorm and softmax, so no f32
+//! residual buffers) runs through `QModel::forward_int_norm` with an `Int8Scratch` of
+//! R = 32 rows in `.bss`; every recorded R = 16 step is printed as the main image prints it
+//! (`AGTRL step prec=int8n ...`), so the host checks it bit for bit, and the painted-stack
+//! depth of the whole run is reported. Its flash and RAM (`llvm-size`) are recorded in
+//! EXPECTED.md under the keys `thumbv7em-size` / `thumbv6m-size`.
+#![no_std]
+#![no_main]
+
+use agtrl_core::kernels::masked_argmax;
+use agtrl_core::model::Model;
+use agtrl_core::quant::Int8Scratch;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+
+/// Scratch rows (the capacity the size budget is stated for), hidden size, FFN width (also
+/// `>= feat_dim`), Q-value capacity.
+const R: usize = 32;
+const H: usize = 32;
+const FFN: usize = 64;
+const A: usize = 8;
+/// Largest features per row and rows of the recorded observations.
+const MAX_F: usize = 16;
+const MAX_ROWS: usize = 16;
+
+#[repr(C)]
+struct AlignedAs<Align, Bytes: ?Sized> {
+    _align: [Align; 0],
+    bytes: Bytes,
+}
+
+#[cfg(agtrl_intnorm)]
+static MODEL: &[u8] = {
+    static ALIGNED: &AlignedAs<u128, [u8]> = &AlignedAs {
+        _align: [],
+        bytes: *include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/model_intnorm.agtrl")),
+    };
+    &ALIGNED.bytes
+};
+#[cfg(not(agtrl_intnorm))]
+static MODEL: &[u8] = &[];
+static OBS: &[u8] = include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16.bin"));
+
+/// Q values as comma-separated f32 bit patterns (what the host compares).
+struct Bits<'a>(&'a [f32]);
+
+impl core::fmt::Display for Bits<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        for (i, v) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str(",")?;
+            }
+            write!(f, "{:08x}", v.to_bits())?;
+        }
+        Ok(())
+    }
+}
+
+fn le_u32(b: &[u8], at: usize) -> u32 {
+    b.get(at..at + 4)
+        .and_then(|s| s.try_into().ok())
+        .map_or(0, u32::from_le_bytes)
+}
+
+/// Stack painting, as in the main image: `[__sheap, sp)` is free (no heap).
+mod stack {
+    const PAINT: u32 = 0xA5A5_5A5A;
+    unsafe extern "C" {
+        static __sheap: u32;
+        static _stack_start: u32;
+    }
+    fn bottom() -> usize {
+        // SAFETY: only the address of the linker symbol is taken.
+        (&raw const __sheap) as usize
+    }
+    pub fn top() -> usize {
+        // SAFETY: as above.
+        (&raw const _stack_start) as usize
+    }
+    #[inline(never)]
+    pub fn paint() {
+        let sp = cortex_m::register::msp::read() as usize;
+        let mut a = bottom();
+        while a < sp - 64 {
+            // SAFETY: [__sheap, sp - 64) is unused RAM (no heap, the stack is above sp),
+            // word-aligned.
+            unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
+            a += 4;
+        }
+    }
+    pub fn lowest_touched() -> usize {
+        let mut a = bottom();
+        // SAFETY: reads of the painted region, word-aligned, within RAM.
+        while unsafe { core::ptr::read_volatile(a as *const u32) } == PAINT {
+            a += 4;
+        }
+        a
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    stack::paint();
+    let ok = run();
+    hprintln!(
+        "AGTRL stack-total bytes={}",
+        stack::top().saturating_sub(stack::lowest_touched())
+    );
+    if ok {
+        hprintln!("AGTRL done ok");
+        debug::exit(debug::EXIT_SUCCESS);
+    } else {
+        hprintln!("AGTRL done FAILED");
+        debug::exit(debug::EXIT_FAILURE);
+    }
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[inline(never)]
+fn run() -> bool {
+    let Some(scratch) = cortex_m::singleton!(: Int8Scratch<R, H, FFN> = Int8Scratch::new()) else {
+        return false;
+    };
+    let model = match Model::from_bytes(MODEL) {
+        Ok(m) => m,
+        Err(e) => {
+            hprintln!("AGTRL error prec=int8n load: {}", e);
+            return false;
+        }
+    };
+    let Some(q) = model.int8() else {
+        hprintln!("AGTRL error prec=int8n: not an int8 model");
+        return false;
+    };
+    let (steps, rows, f) = (
+        le_u32(OBS, 8) as usize,
+        le_u32(OBS, 12) as usize,
+        le_u32(OBS, 16) as usize,
+    );
+    if OBS.get(..4) != Some(b"AGOB") || rows > MAX_ROWS || f > MAX_F {
+        hprintln!("AGTRL error bad observation file");
+        return false;
+    }
+    let n_act = model.config().n_actions.min(A);
+    let mut ok = true;
+    for k in 0..steps {
+        let mut obs = [0f32; MAX_ROWS * MAX_F];
+        let mut allow = [0u64; MAX_ROWS];
+        let mut at = 20 + k * (rows * f * 4 + rows * 8);
+        for o in obs.iter_mut().take(rows * f) {
+            *o = f32::from_bits(le_u32(OBS, at));
+            at += 4;
+        }
+        for m in allow.iter_mut().take(rows) {
+            *m = u64::from(le_u32(OBS, at)) | u64::from(le_u32(OBS, at + 4)) << 32;
+            at += 8;
+        }
+        let mut qv = [0f32; A];
+        let r = q.forward_int_norm(
+            &obs[..rows * f],
+            &allow[..rows],
+            scratch,
+            &mut qv[..n_act],
+            &mut |_| {},
+        );
+        match (r, masked_argmax(&qv[..n_act], None)) {
+            (Ok(()), Some(greedy)) => {
+                hprintln!(
+                    "AGTRL step prec=int8n rows={} k={} region=0 greedy={} q={}",
+                    rows,
+                    k,
+                    greedy,
+                    Bits(&qv[..n_act])
+                );
+            }
+            _ => {
+                hprintln!("AGTRL error prec=int8n rows={} k={} step failed", rows, k);
+                ok = false;
+            }
+        }
+    }
+    ok
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
