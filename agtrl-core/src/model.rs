@@ -158,6 +158,7 @@ fn slot<'w, 'a>(w: &'w mut F32Weights<'a>, key: TensorKey) -> Option<&'w mut LeF
     })
 }
 
+#[inline(never)]
 fn load_f32<'a>(c: &Container<'a>, config: &ModelConfig) -> Result<F32Weights<'a>, LoadError> {
     let mut w = F32Weights::default();
     let mut seen = [false; 2 + 2 + 14 * MAX_LAYERS];

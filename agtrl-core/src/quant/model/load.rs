@@ -122,6 +122,9 @@ impl<'a> QModel<'a> {
     ///
     /// # Errors
     /// The first [`QuantLoadError`] found.
+    // Not inlined into `Model::from_bytes`: its frame (the model under construction and the
+    // validation's temporaries) then never adds to the f32 loader's on the stack.
+    #[inline(never)]
     pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
         let config = *c.config();
         let int_norm = c.precision() == Precision::Int8IntNorm;

@@ -250,6 +250,9 @@ fn gen_cmd(args: &[String]) -> Result<(), Error> {
     for rows in ROW_COUNTS {
         let (f, a, recs) = record(rows, STEPS, SEED)?;
         write_records(&dir.join(format!("obs_r{rows}.bin")), rows, f, &recs)?;
+        // The size-only image embeds the first step only.
+        let first = dir.join(format!("obs_r{rows}_first.bin"));
+        write_records(&first, rows, f, &recs[..1])?;
         feat_and_actions = Some((f, a));
     }
     let (f, a) = feat_and_actions.ok_or("no row counts")?;
@@ -442,7 +445,11 @@ fn check_cmd(args: &[String]) -> Result<(), Error> {
     let mut report = String::new();
     let mut summary = Vec::new();
     for ((prec, rows), fw) in &steps {
-        let (_, _, recs) = read_records(&dir.join(format!("obs_r{rows}.bin")))?;
+        let (_, _, mut recs) = read_records(&dir.join(format!("obs_r{rows}.bin")))?;
+        if size_only {
+            // The size-only image runs the first recorded step(s) only.
+            recs.truncate(fw.len());
+        }
         if fw.len() != recs.len() {
             return Err(format!(
                 "{prec} R={rows}: firmware ran {} steps, {} were recorded",

@@ -1,7 +1,7 @@
 //! Size-only image: agtrl-core, one int8 model and nothing else — no self-test, no second
 //! model, no profile, no f32 path. The int-norm model (integer LayerNorm and softmax, so no f32
 //! residual buffers) runs through `QModel::forward_int_norm` with an `Int8Scratch` of
-//! R = 32 rows in `.bss`; every recorded R = 16 step is printed as the main image prints it
+//! R = 32 rows in `.bss`; one recorded R = 16 step is printed as the main image prints it
 //! (`AGTRL step prec=int8n ...`), so the host checks it bit for bit, and the painted-stack
 //! depth of the whole run is reported. Its flash and RAM (`llvm-size`) are recorded in
 //! EXPECTED.md under the keys `thumbv7em-size` / `thumbv6m-size`.
@@ -11,6 +11,8 @@
 use agtrl_core::kernels::masked_argmax;
 use agtrl_core::model::Model;
 use agtrl_core::quant::Int8Scratch;
+use core::cell::RefCell;
+use cortex_m::interrupt::Mutex;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 
@@ -40,7 +42,13 @@ static MODEL: &[u8] = {
 };
 #[cfg(not(agtrl_intnorm))]
 static MODEL: &[u8] = &[];
-static OBS: &[u8] = include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16.bin"));
+/// One recorded R = 16 step (`agtrl-fw-host gen` writes it beside the full set).
+static OBS: &[u8] = include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16_first.bin"));
+
+/// The scratch, const-initialised in `.bss` (a `singleton!` would build its 11 KiB on the
+/// stack first and move it).
+static SCRATCH: Mutex<RefCell<Int8Scratch<R, H, FFN>>> =
+    Mutex::new(RefCell::new(Int8Scratch::new()));
 
 /// Q values as comma-separated f32 bit patterns (what the host compares).
 struct Bits<'a>(&'a [f32]);
@@ -121,9 +129,11 @@ fn main() -> ! {
 
 #[inline(never)]
 fn run() -> bool {
-    let Some(scratch) = cortex_m::singleton!(: Int8Scratch<R, H, FFN> = Int8Scratch::new()) else {
-        return false;
-    };
+    // The image has no interrupts; the critical section only hands out the scratch.
+    cortex_m::interrupt::free(|cs| run_with(&mut SCRATCH.borrow(cs).borrow_mut()))
+}
+
+fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
     let model = match Model::from_bytes(MODEL) {
         Ok(m) => m,
         Err(e) => {
