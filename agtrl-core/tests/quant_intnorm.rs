@@ -132,7 +132,7 @@ struct Case {
 
 fn random_case(r: &mut Rng, t: usize) -> Case {
     let h = [1usize, 2, 7, 8, 32, 64, 100, 256][t % 8];
-    let sixteen = t % 3 != 0;
+    let sixteen = !t.is_multiple_of(3);
     let point = |r: &mut Rng| {
         let s = 10f32.powf(-5.0 + 3.0 * r.next_f32());
         if sixteen {

@@ -234,7 +234,7 @@ impl NormQ {
         let sqrt_h_shift = sqrt_h_q16.leading_zeros() as i32 - 1;
         let sqrt_h_norm = sqrt_h_q16 << sqrt_h_shift;
         // |n| <= √H·2^13·(1 + 2^-13) + 1: see the module doc.
-        let n_max = ((u64::from(sqrt_h_q16) + 1) * ((1 << NORM_FRAC_BITS) + 1) >> 16) as u32 + 2;
+        let n_max = (((u64::from(sqrt_h_q16) + 1) * ((1 << NORM_FRAC_BITS) + 1)) >> 16) as u32 + 2;
         // The common scale keeps |t| <= 2^15 + 1 (module doc).
         if i64::from(a_res) * res.2 + i64::from(a_add) * add.2 > (1 << 29) + (1 << 15) {
             return None;

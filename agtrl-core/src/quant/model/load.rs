@@ -320,18 +320,24 @@ impl<'a> QModel<'a> {
                     (act(ActPoint::layer_input(l)), p(LayerPoint::Mix)),
                     (p(LayerPoint::Norm1), p(LayerPoint::FfnOut)),
                 ];
-                for (n, (res, add)) in ins.into_iter().enumerate() {
+                let slots = layer
+                    .int_norm
+                    .iter_mut()
+                    .zip(layer.norm_shift.iter_mut())
+                    .zip(layer.norms_int.chunks_exact_mut(2))
+                    .zip(NORM_TENSORS.chunks_exact(2));
+                for (n, ((((nq_slot, g_slot), gb_slot), names), (res, add))) in
+                    slots.zip(ins).enumerate()
+                {
                     let nq = NormQ::new(point(res), point(add), config.hidden, super::LN_EPS)
                         .ok_or(QuantLoadError::IntNormScales { layer: l as u32 })?;
                     let g = shifts.get(2 * l + n);
-                    let key = QTensor::Values(TensorKey::Layer(l as u8, NORM_TENSORS[2 * n]));
-                    let (gain, bias) = (
-                        LeI32s(get(key)?),
-                        LeI32s(get(QTensor::Values(TensorKey::Layer(
-                            l as u8,
-                            NORM_TENSORS[2 * n + 1],
-                        )))?),
-                    );
+                    let &[wt, bt] = names else {
+                        continue;
+                    };
+                    let key = QTensor::Values(TensorKey::Layer(l as u8, wt));
+                    let gain = LeI32s(get(key)?);
+                    let bias = LeI32s(get(QTensor::Values(TensorKey::Layer(l as u8, bt)))?);
                     for ch in 0..config.hidden {
                         if !nq.channel_fits(gain.get(ch), bias.get(ch), g) {
                             return Err(QuantLoadError::NormOverflow {
@@ -340,10 +346,12 @@ impl<'a> QModel<'a> {
                             });
                         }
                     }
-                    layer.int_norm[n] = nq;
-                    layer.norm_shift[n] = g;
-                    layer.norms_int[2 * n] = gain;
-                    layer.norms_int[2 * n + 1] = bias;
+                    *nq_slot = nq;
+                    *g_slot = g;
+                    if let [gs, bs] = gb_slot {
+                        *gs = gain;
+                        *bs = bias;
+                    }
                 }
                 if !matches!(config.attention, AttentionKind::Mean) {
                     let dh = (config.hidden / config.heads.max(1)) as f64;

@@ -38,8 +38,8 @@ use agtrl_env::mpe::{MpeEnv, SpreadConfig};
 use agtrl_env::policy::{ScriptedKind, ScriptedPolicy};
 use agtrl_env::{MultiAgentEnv, ObsView};
 use agtrl_export::calib::Sample;
-use agtrl_export::state_dict::{StateDict, Tensor};
 use agtrl_export::quantize::QuantOptions;
+use agtrl_export::state_dict::{StateDict, Tensor};
 use agtrl_export::{Format, export, export_with};
 
 /// Row counts the firmware runs (its instruction counts are reported for these).
@@ -65,10 +65,12 @@ fn main() -> ExitCode {
     let result = match args.first().map(String::as_str) {
         Some("gen") => gen_cmd(&args[1..]),
         Some("check") => check_cmd(&args[1..]),
-        _ => Err("usage: agtrl-fw-host gen DIR [--safetensors FILE] | check DIR QEMU_LOG \
+        _ => Err(
+            "usage: agtrl-fw-host gen DIR [--safetensors FILE] | check DIR QEMU_LOG \
                   [--size-only] [--expected FILE --key TARGET [--flash BYTES] [--ram BYTES] \
                   [--tolerance FRACTION]]"
-            .into()),
+                .into(),
+        ),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -712,7 +714,10 @@ fn phase_report(
     let names = [
         ('D', "dense (int8 linear layers: MACs, requantize, store)"),
         ('A', "attention (q·k scores, p·v, their requantization)"),
-        ('S', "softmax (expf or integer exp2, sum, Q15 probabilities)"),
+        (
+            'S',
+            "softmax (expf or integer exp2, sum, Q15 probabilities)",
+        ),
         ('N', "LayerNorm (f32 or integer) + requantize"),
         ('E', "input quantization + embedding"),
         ('R', "rest (entry, exit)"),
@@ -770,8 +775,17 @@ fn phase_report(
     }
     // The recorded phase totals (checked against EXPECTED.md like the step counts).
     let mut out = Vec::new();
-    for (ch, tag) in [('D', "dense"), ('A', "attention"), ('S', "softmax"), ('N', "norm"), ('E', "embed")] {
-        out.push((format!("phase {prec} {rows} {tag}"), sum.get(&ch).copied().unwrap_or(0)));
+    for (ch, tag) in [
+        ('D', "dense"),
+        ('A', "attention"),
+        ('S', "softmax"),
+        ('N', "norm"),
+        ('E', "embed"),
+    ] {
+        out.push((
+            format!("phase {prec} {rows} {tag}"),
+            sum.get(&ch).copied().unwrap_or(0),
+        ));
     }
     Ok(out)
 }
