@@ -9,8 +9,8 @@
 #![no_main]
 
 use agtrl_core::kernels::masked_argmax;
-use agtrl_core::model::Model;
-use agtrl_core::quant::Int8Scratch;
+use agtrl_core::format::{Container, Precision};
+use agtrl_core::quant::{Int8Scratch, QModel};
 use core::cell::RefCell;
 use cortex_m::interrupt::Mutex;
 use cortex_m_rt::entry;
@@ -134,15 +134,18 @@ fn run() -> bool {
 }
 
 fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
-    let model = match Model::from_bytes(MODEL) {
-        Ok(m) => m,
-        Err(e) => {
-            hprintln!("AGTRL error prec=int8n load: {}", e);
-            return false;
-        }
+    // The container and the int8 loader directly (what `Model::from_bytes` does for an int8
+    // file), so that the f32 loader is not linked in.
+    let Ok(container) = Container::parse(MODEL) else {
+        hprintln!("AGTRL error prec=int8n: bad container");
+        return false;
     };
-    let Some(q) = model.int8() else {
-        hprintln!("AGTRL error prec=int8n: not an int8 model");
+    if container.precision() != Precision::Int8IntNorm || container.config().validate().is_err() {
+        hprintln!("AGTRL error prec=int8n: not a valid int-norm model");
+        return false;
+    }
+    let Ok(q) = QModel::from_container(&container) else {
+        hprintln!("AGTRL error prec=int8n: int8 tensors do not validate");
         return false;
     };
     let (steps, rows, f) = (
@@ -154,7 +157,7 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         hprintln!("AGTRL error bad observation file");
         return false;
     }
-    let n_act = model.config().n_actions.min(A);
+    let n_act = q.config().n_actions.min(A);
     let mut ok = true;
     for k in 0..steps {
         let mut obs = [0f32; MAX_ROWS * MAX_F];
