@@ -538,3 +538,43 @@ fn bad_observation_json_is_named() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("invalid value 'int4'"));
 }
+
+/// `--int-norm` writes the pinned version-3 file that `inspect` names, and is an error where
+/// it cannot apply (an f32 export).
+#[test]
+fn int_norm_export_and_its_misuse() {
+    let d = tmp();
+    let out = d.path().join("n.agtrl");
+    let st = fixture("tiny.safetensors");
+    let calib = fixture("tiny_io.json");
+    ok(&[
+        "import-safetensors",
+        s(&st),
+        "--format",
+        "int8",
+        "--int-norm",
+        "--calib",
+        s(&calib),
+        "-o",
+        s(&out),
+    ]);
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(fixture("tiny.intnorm.agtrl")).unwrap()
+    );
+    let text = String::from_utf8(ok(&["inspect", s(&out)]).stdout).unwrap();
+    assert!(text.contains("agtrl v3 (int8-int-norm)"), "{text}");
+    assert!(text.contains("quant.norm_shifts"), "{text}");
+    fails_with(
+        &[
+            "import-safetensors",
+            s(&st),
+            "--format",
+            "f32",
+            "--int-norm",
+            "-o",
+            s(&d.path().join("f.agtrl")),
+        ],
+        "--int-norm applies to --format int8 only",
+    );
+}

@@ -16,6 +16,11 @@
 //! | residual add + LayerNorm | f32 (dequantize, normalize with `libm::sqrtf`, requantize) |
 //! | head | act × int8 → int32, then one f32 multiply per action (Q values are f32) |
 //!
+//! In an int-norm model ([`crate::format::Precision::Int8IntNorm`]) softmax and LayerNorm (with
+//! its residual add) are integer too ([`crate::quant::intnorm`]), the residual stream is carried
+//! in codes (no f32 residual), and only the input quantization and the head's dequantization use
+//! f32.
+//!
 //! All MACs of the linear layers and of `q·k`, `p·v` are integer. Softmax, LayerNorm and the
 //! input/output conversions are the documented mixed-precision part: `O(rows² · heads)` exps and
 //! `O(rows · hidden)` flops per layer, a few percent of the step on a Cortex-M4F. On a target
