@@ -94,7 +94,7 @@ impl<'a> Model<'a> {
         config.validate().map_err(LoadError::InvalidConfig)?;
         let weights = match container.precision() {
             Precision::F32 => Weights::F32(load_f32(&container, &config)?),
-            Precision::Int8 => Weights::Int8(
+            Precision::Int8 | Precision::Int8IntNorm => Weights::Int8(
                 crate::quant::QModel::from_container(&container).map_err(LoadError::Int8)?,
             ),
         };
@@ -158,6 +158,7 @@ fn slot<'w, 'a>(w: &'w mut F32Weights<'a>, key: TensorKey) -> Option<&'w mut LeF
     })
 }
 
+#[inline(never)]
 fn load_f32<'a>(c: &Container<'a>, config: &ModelConfig) -> Result<F32Weights<'a>, LoadError> {
     let mut w = F32Weights::default();
     let mut seen = [false; 2 + 2 + 14 * MAX_LAYERS];

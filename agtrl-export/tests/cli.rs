@@ -263,12 +263,12 @@ fn bad_weight_files_each_get_their_own_message() {
         "not an agtrl weight file (bad magic)",
     );
     // Unsupported version.
-    let mut v3 = good.clone();
-    v3[8] = 3;
-    let p = write("v3.agtrl", &v3);
+    let mut v4 = good.clone();
+    v4[8] = 4;
+    let p = write("v4.agtrl", &v4);
     fails_with(
         &["inspect", s(&p)],
-        "unsupported format version 3 (this build reads version 2)",
+        "unsupported format version 4 (this build reads versions 2..=3)",
     );
     // A format-1 file (int8 activations, int8 embedding) names the fix.
     let mut v1 = good.clone();
@@ -276,7 +276,7 @@ fn bad_weight_files_each_get_their_own_message() {
     let p = write("v1.agtrl", &v1);
     fails_with(
         &["inspect", s(&p)],
-        "format version 1 is older than this build's version 2: re-export the model",
+        "format version 1 is older than this build's versions 2..=3: re-export the model",
     );
     // Checksum mismatch (a payload byte).
     let mut flipped = good.clone();
@@ -537,4 +537,44 @@ fn bad_observation_json_is_named() {
     let out = run(&["import-safetensors", "x", "--format", "int4", "-o", "y"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("invalid value 'int4'"));
+}
+
+/// `--int-norm` writes the pinned version-3 file that `inspect` names, and is an error where
+/// it cannot apply (an f32 export).
+#[test]
+fn int_norm_export_and_its_misuse() {
+    let d = tmp();
+    let out = d.path().join("n.agtrl");
+    let st = fixture("tiny.safetensors");
+    let calib = fixture("tiny_io.json");
+    ok(&[
+        "import-safetensors",
+        s(&st),
+        "--format",
+        "int8",
+        "--int-norm",
+        "--calib",
+        s(&calib),
+        "-o",
+        s(&out),
+    ]);
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(fixture("tiny.intnorm.agtrl")).unwrap()
+    );
+    let text = String::from_utf8(ok(&["inspect", s(&out)]).stdout).unwrap();
+    assert!(text.contains("agtrl v3 (int8-int-norm)"), "{text}");
+    assert!(text.contains("quant.norm_shifts"), "{text}");
+    fails_with(
+        &[
+            "import-safetensors",
+            s(&st),
+            "--format",
+            "f32",
+            "--int-norm",
+            "-o",
+            s(&d.path().join("f.agtrl")),
+        ],
+        "--int-norm applies to --format int8 only",
+    );
 }

@@ -16,6 +16,11 @@
 //! | residual add + LayerNorm | f32 (dequantize, normalize with `libm::sqrtf`, requantize) |
 //! | head | act × int8 → int32, then one f32 multiply per action (Q values are f32) |
 //!
+//! In an int-norm model ([`crate::format::Precision::Int8IntNorm`]) softmax and LayerNorm (with
+//! its residual add) are integer too ([`crate::quant::intnorm`]), the residual stream is carried
+//! in codes (no f32 residual), and only the input quantization and the head's dequantization use
+//! f32.
+//!
 //! All MACs of the linear layers and of `q·k`, `p·v` are integer. Softmax, LayerNorm and the
 //! input/output conversions are the documented mixed-precision part: `O(rows² · heads)` exps and
 //! `O(rows · hidden)` flops per layer, a few percent of the step on a Cortex-M4F. On a target
@@ -33,7 +38,8 @@ use super::{ActPoint, FFN_ROWS, Int8Scratch, LayerPoint, PROB_ONE, QModel, Scrat
 use crate::config::{AttentionKind, MAX_ROWS};
 use crate::le::LeF32;
 use crate::quant::fixed::{Multiplier64, QuantizedMultiplier, i64_to_f32, round_to_i32};
-use crate::quant::kernels::{LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
+use crate::quant::intnorm::{NormOut, NormQ, layer_norm_row, softmax_q15};
+use crate::quant::kernels::{LeI32s, LinearQ, OutCodes, Requant, dot_i16_i64, dot_i16_le_i64};
 use crate::quant::{ActQuant, BITS_16};
 
 /// LayerNorm epsilon (PyTorch's default, as in the reference).
@@ -48,7 +54,8 @@ impl<'a> QModel<'a> {
     /// models) that carry the residual stream in f32: every LayerNorm reads its residual input
     /// exactly and writes its output both in f32 (the next residual) and as activation codes
     /// (the next matrix multiply's input). After the call `residual.0[r]` is row `r`'s final
-    /// hidden state. The caller (the step API) has validated the inputs; this function stays
+    /// hidden state (float-norm models; an int-norm model carries its residual stream in codes
+    /// and leaves both buffers untouched, see [`QModel::forward_int_norm`]). The caller (the step API) has validated the inputs; this function stays
     /// total regardless (short buffers are treated as zero-padded, never indexed out of bounds).
     ///
     /// # Errors
@@ -80,6 +87,40 @@ impl<'a> QModel<'a> {
         q_out: &mut [f32],
         probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
+        let (a, b) = residual;
+        self.run(obs, allow, s, (&mut a[..], &mut b[..]), q_out, probe)
+    }
+
+    /// The int-norm forward pass ([`crate::format::Precision::Int8IntNorm`] models) without
+    /// the f32 residual buffers, which that scheme does not use: the same bits as
+    /// [`QModel::forward_probed`] with `2·R·H·4` bytes less RAM (what a size-only firmware
+    /// needs).
+    ///
+    /// # Errors
+    /// As [`QModel::forward`]; [`ScratchShortfall::Residual`] for a float-norm model.
+    pub fn forward_int_norm<const R: usize, const H: usize, const F: usize>(
+        &self,
+        obs: &[f32],
+        allow: &[u64],
+        s: &mut Int8Scratch<R, H, F>,
+        q_out: &mut [f32],
+        probe: &mut impl FnMut(Phase),
+    ) -> Result<(), ScratchShortfall> {
+        if !self.int_norm {
+            return Err(ScratchShortfall::Residual);
+        }
+        self.run(obs, allow, s, (&mut [], &mut []), q_out, probe)
+    }
+
+    fn run<const R: usize, const H: usize, const F: usize>(
+        &self,
+        obs: &[f32],
+        allow: &[u64],
+        s: &mut Int8Scratch<R, H, F>,
+        residual: (&mut [[f32; H]], &mut [[f32; H]]),
+        q_out: &mut [f32],
+        probe: &mut impl FnMut(Phase),
+    ) -> Result<(), ScratchShortfall> {
         let cfg = &self.config;
         let (d, h) = (cfg.feat_dim, cfg.hidden);
         let rows = allow.len().min(MAX_ROWS);
@@ -98,6 +139,7 @@ impl<'a> QModel<'a> {
         let dh = h / heads;
         // Flat views of the scratch, each `rows × width`, row stride = the *model* width.
         let Int8Scratch {
+            scores,
             x,
             q,
             k,
@@ -122,6 +164,7 @@ impl<'a> QModel<'a> {
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
         let emb = &self.embed;
+        let f32_res = !self.int_norm;
         let per_block = (ffn.len() / d.max(1)).max(1);
         for r0 in (0..rows).step_by(per_block) {
             let n = (rows - r0).min(per_block);
@@ -142,6 +185,22 @@ impl<'a> QModel<'a> {
                     .unwrap_or(&[]);
                 let bias = emb.bias.get(c);
                 let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                if !f32_res {
+                    // The int-norm scheme's residual stream is the codes themselves.
+                    let rows_out = x_rows.chunks_exact_mut(h.max(1));
+                    for (xin, xrow) in staged.chunks_exact(d.max(1)).zip(rows_out) {
+                        let acc = dot_i16_le_i64(xin, wrow, bias);
+                        if let Some(slot) = xrow.get_mut(c) {
+                            let y = rq.apply(acc);
+                            *slot = if zp16 {
+                                y.clamp(0, 32767)
+                            } else {
+                                y.saturating_add(zp).clamp(zp, hi)
+                            } as i16;
+                        }
+                    }
+                    continue;
+                }
                 let scale = a_in.scale * emb.w_scale.at(c);
                 let rows_out = x_rows.chunks_exact_mut(h.max(1)).zip(res_rows.iter_mut());
                 for (xin, (xrow, rrow)) in staged.chunks_exact(d.max(1)).zip(rows_out) {
@@ -224,39 +283,55 @@ impl<'a> QModel<'a> {
                     let ctx_rq = Requant::new(multiplier, shift);
                     let mut probs = [0i32; MAX_ROWS];
                     let mut z = [0f32; MAX_ROWS];
+                    // Int-norm files: integer softmax (uniform attention is integer already).
+                    let int_softmax = self.int_norm && !uniform;
+                    let score_rq =
+                        Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
                     for hd in 0..heads {
                         let off = hd * dh;
                         for (i, mask) in allow.iter().enumerate().take(out_rows) {
                             let mask = mask & row_mask(rows);
                             let qi = window(q, i * h + off, dh);
-                            attention_probs(
-                                mask,
-                                rows,
-                                uniform,
-                                |j| {
-                                    // |codes| <= 2^16 after the zero points: int64.
-                                    let kj = window(k, j * h + off, dh);
-                                    let acc = if let (true, Ok(a), Ok(b)) =
-                                        (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
-                                    {
-                                        // The paper's head size: four SMLALD, unrolled.
-                                        dot_i16_i64(a, b)
-                                    } else if zp0 {
-                                        dot_i16_i64(qi, kj)
-                                    } else {
-                                        let mut acc = 0i64;
-                                        for (a, b) in qi.iter().zip(kj) {
-                                            acc += i64::from(i32::from(*a) - a_q.zero_point)
-                                                * i64::from(i32::from(*b) - a_k.zero_point);
-                                        }
-                                        acc
-                                    };
-                                    i64_to_f32(acc) * alpha
-                                },
-                                &mut z,
-                                &mut probs,
-                                probe,
-                            );
+                            // |codes| <= 2^16 after the zero points: int64.
+                            let score = |j: usize| -> i64 {
+                                let kj = window(k, j * h + off, dh);
+                                if let (true, Ok(a), Ok(b)) =
+                                    (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
+                                {
+                                    // The paper's head size: four SMLALD, unrolled.
+                                    dot_i16_i64(a, b)
+                                } else if zp0 {
+                                    dot_i16_i64(qi, kj)
+                                } else {
+                                    let mut acc = 0i64;
+                                    for (a, b) in qi.iter().zip(kj) {
+                                        acc += i64::from(i32::from(*a) - a_q.zero_point)
+                                            * i64::from(i32::from(*b) - a_k.zero_point);
+                                    }
+                                    acc
+                                }
+                            };
+                            if int_softmax {
+                                attention_probs_int(
+                                    mask,
+                                    rows,
+                                    score,
+                                    score_rq,
+                                    (&mut scores[..], &mut z),
+                                    &mut probs,
+                                    probe,
+                                );
+                            } else {
+                                attention_probs(
+                                    mask,
+                                    rows,
+                                    uniform,
+                                    |j| i64_to_f32(score(j)) * alpha,
+                                    &mut z,
+                                    &mut probs,
+                                    probe,
+                                );
+                            }
                             // p·v, PV_LANES outputs of the head per pass over the keys (the
                             // same sums in the same key order as one output at a time).
                             // Σ_j P_j <= 2^15 + rows/2 and |v - zp| <= 2^15 + 255: the sum
@@ -280,15 +355,22 @@ impl<'a> QModel<'a> {
             // 3. norm1(x + mix) → `k`.
             let a_n1 = pt(LayerPoint::Norm1);
             probe(Phase::Norm);
-            layer_norm_rows(
-                res_a,
-                (q, a_mix),
-                (layer.norms[0], layer.norms[1]),
-                (res_b, k, a_n1),
-                out_rows,
-                h,
-                row_f32,
-            );
+            if self.int_norm {
+                let o = norm_out(a_n1, layer.norm_shift[0]);
+                let gb = (layer.norms_int[0], layer.norms_int[1]);
+                let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
+                layer_norm_rows_int(&layer.int_norm[0], (x, q), gb, o, k, (out_rows, h), tmp);
+            } else {
+                layer_norm_rows(
+                    res_a,
+                    (q, a_mix),
+                    (layer.norms[0], layer.norms[1]),
+                    (res_b, k, a_n1),
+                    out_rows,
+                    h,
+                    row_f32,
+                );
+            }
             // 4. FFN: relu(linear1) → a hidden buffer, linear2 → `v`, several rows per kernel
             // call (so the kernel's row tiles reuse every weight word and each channel's set-up
             // is paid once per call). The hidden rows go to the context buffer, which is dead
@@ -310,6 +392,13 @@ impl<'a> QModel<'a> {
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.
             probe(Phase::Norm);
+            if self.int_norm {
+                let o = norm_out(pt(LayerPoint::Norm2), layer.norm_shift[1]);
+                let gb = (layer.norms_int[2], layer.norms_int[3]);
+                let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
+                layer_norm_rows_int(&layer.int_norm[1], (k, v), gb, o, x, (out_rows, h), tmp);
+                continue;
+            }
             layer_norm_rows(
                 res_b,
                 (v, a_fo),
@@ -424,6 +513,7 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
 
 /// The set bits of a 64-bit mask in ascending order (the keys a query may attend to): the
 /// low word first, each bit found with one count-trailing-zeros, so blocked keys cost nothing.
+#[derive(Clone, Copy)]
 struct MaskBits {
     lo: u32,
     hi: u32,
@@ -593,11 +683,11 @@ fn attention_probs(
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
 /// next residual) and quantized to the output point (the next matmul's input codes).
-fn layer_norm_rows<const R: usize, const H: usize>(
-    residual: &[[f32; H]; R],
+fn layer_norm_rows<const H: usize>(
+    residual: &[[f32; H]],
     b: (&[i16], ActQuant),
     (gain, bias): (LeF32<'_>, LeF32<'_>),
-    out: (&mut [[f32; H]; R], &mut [i16], ActQuant),
+    out: (&mut [[f32; H]], &mut [i16], ActQuant),
     rows: usize,
     h: usize,
     tmp: &mut [f32; H],
@@ -683,8 +773,78 @@ fn layer_norm_rows<const R: usize, const H: usize>(
     }
 }
 
+/// The integer LayerNorm's output point `a` with shift `g`.
+fn norm_out(a: ActQuant, g: i32) -> NormOut {
+    NormOut {
+        zero_point: a.zero_point,
+        lo: a.qmin(),
+        hi: a.qmax(),
+        shift: g,
+    }
+}
+
+/// `rows` rows of the integer LayerNorm ([`crate::quant::intnorm::layer_norm_row`]) of
+/// `res + add` (codes, `h` per row) into `out`; `(gain, bias)` the I32 `G`, `B`.
+fn layer_norm_rows_int(
+    p: &NormQ,
+    (res, add): (&[i16], &[i16]),
+    (gain, bias): (LeI32s<'_>, LeI32s<'_>),
+    o: NormOut,
+    out: &mut [i16],
+    (rows, h): (usize, usize),
+    tmp: &mut [i32],
+) {
+    let rows_io = res
+        .chunks_exact(h.max(1))
+        .zip(add.chunks_exact(h.max(1)))
+        .zip(out.chunks_exact_mut(h.max(1)))
+        .take(rows);
+    // Aligned parameters (always, for a validated model in an aligned buffer): plain slices.
+    if let (Some(g), Some(b)) = (gain.as_i32s(), bias.as_i32s()) {
+        for ((r, m), dst) in rows_io {
+            let params = g.iter().copied().zip(b.iter().copied());
+            layer_norm_row(p, (r, m), params, o, dst, tmp);
+        }
+        return;
+    }
+    for ((r, m), dst) in rows_io {
+        let params = (0..h).map(|i| (gain.get(i), bias.get(i)));
+        layer_norm_row(p, (r, m), params, o, dst, tmp);
+    }
+}
+
+/// The int-norm scheme's attention probabilities of one query row: the allowed keys' int64
+/// scores into the scratch's `scores` (`rows` entries), then the integer softmax
+/// ([`softmax_q15`]) with `z` as its exponent scratch; blocked keys get exactly 0.
+fn attention_probs_int(
+    mask: u64,
+    rows: usize,
+    score: impl Fn(usize) -> i64,
+    rq: Multiplier64,
+    (scores, z): (&mut [i64], &mut [f32; MAX_ROWS]),
+    probs: &mut [i32; MAX_ROWS],
+    probe: &mut impl FnMut(Phase),
+) {
+    let exps: &mut [u32; MAX_ROWS] = bytemuck::cast_mut(z);
+    for p in probs.iter_mut().take(rows) {
+        *p = 0;
+    }
+    let mask = mask & row_mask(rows);
+    if mask == 0 {
+        return;
+    }
+    for j in MaskBits::new(mask) {
+        if let Some(s) = scores.get_mut(j) {
+            *s = score(j);
+        }
+    }
+    probe(Phase::Softmax);
+    softmax_q15(MaskBits::new(mask), scores, rq, exps, probs);
+    probe(Phase::Attention);
+}
+
 #[inline]
-fn res_at<const R: usize, const H: usize>(res: &[[f32; H]; R], r: usize, c: usize) -> f32 {
+fn res_at<const H: usize>(res: &[[f32; H]], r: usize, c: usize) -> f32 {
     res.get(r)
         .and_then(|row| row.get(c))
         .copied()
