@@ -289,8 +289,9 @@ fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
     }
 }
 
-/// A run's final model as an evaluation actor: the AGTRL network, or the recurrent agent
-/// of `--algo qmix` / `vdn` (its model file carries [`crate::vd::RNN_CONFIG_KEY`]).
+/// A run's final model as an evaluation actor: the AGTRL network, the recurrent agent of
+/// `--algo qmix` / `vdn` / `qplex` (its model file carries [`crate::vd::RNN_CONFIG_KEY`]),
+/// or the entity agent of `--algo transfqmix` / `updet` ([`crate::vd::ENTITY_CONFIG_KEY`]).
 pub(crate) fn load_run_actor(
     run_dir: &Path,
     dims: &crate::data::Dims,
@@ -298,6 +299,24 @@ pub(crate) fn load_run_actor(
 ) -> anyhow::Result<Actor> {
     let model_path = run_dir.join(files::MODEL);
     let (tensors, meta) = crate::store::load_tensors(&model_path)?;
+    if let Some(json) = meta.get(crate::vd::ENTITY_CONFIG_KEY) {
+        let ecfg: crate::vd::EntityConfig = serde_json::from_str(json).with_context(|| {
+            format!("{}: {}", model_path.display(), crate::vd::ENTITY_CONFIG_KEY)
+        })?;
+        if ecfg.feat != dims.feat || ecfg.n_actions != dims.actions {
+            bail!(
+                "{}: the entity agent reads rows of {} features and has {} actions, but the environment with these settings gives {} and {}",
+                model_path.display(),
+                ecfg.feat,
+                ecfg.n_actions,
+                dims.feat,
+                dims.actions
+            );
+        }
+        let agent = crate::vd::EntityAgent::from_tensors(&ecfg, &tensors, 1, device)
+            .with_context(|| format!("{}", model_path.display()))?;
+        return Ok(Actor::entity(agent));
+    }
     let Some(json) = meta.get(crate::vd::RNN_CONFIG_KEY) else {
         return Ok(Actor::Policy(Box::new(load_run_policy(
             run_dir, dims, device,

@@ -21,6 +21,13 @@ pub enum Algo {
     AgtrlVd,
     /// The AGTRL graph-transformer agent + the QMIX hypernetwork mixer.
     AgtrlQmix,
+    /// QPLEX: pymarl2's GRU agent + the duplex dueling mixer.
+    Qplex,
+    /// TransfQMix: a recurrent transformer agent over entity tokens (no graph mask) + the
+    /// recurrent transformer mixer.
+    Transfqmix,
+    /// UPDeT: the recurrent entity transformer agent with policy decoupling + the QMIX mixer.
+    Updet,
 }
 
 /// An `--algo` name that names no learner.
@@ -29,19 +36,22 @@ pub enum Algo {
 pub enum AlgoError {
     /// The name is not one of [`Algo::ALL`] nor an alias.
     #[error(
-        "unknown --algo `{0}`; valid: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases: vd and vd:transformer = agtrl-vd, vd:qmix = agtrl-qmix)"
+        "unknown --algo `{0}`; valid: ppo, qmix, vdn, agtrl-vd, agtrl-qmix, qplex, transfqmix, updet (aliases: vd and vd:transformer = agtrl-vd, vd:qmix = agtrl-qmix)"
     )]
     Unknown(String),
 }
 
 impl Algo {
     /// Every learner with its `--algo` name.
-    pub const ALL: [(Algo, &'static str); 5] = [
+    pub const ALL: [(Algo, &'static str); 8] = [
         (Algo::Ppo, "ppo"),
         (Algo::Qmix, "qmix"),
         (Algo::Vdn, "vdn"),
         (Algo::AgtrlVd, "agtrl-vd"),
         (Algo::AgtrlQmix, "agtrl-qmix"),
+        (Algo::Qplex, "qplex"),
+        (Algo::Transfqmix, "transfqmix"),
+        (Algo::Updet, "updet"),
     ];
 
     /// Parses an `--algo` name or one of the older aliases `vd`, `vd:transformer`
@@ -68,10 +78,10 @@ impl Algo {
             .unwrap_or("ppo")
     }
 
-    /// Whether the learner's agent reads the flat observation (pymarl2's GRU agent of qmix
-    /// and vdn) rather than entity rows.
+    /// Whether the learner's agent reads the flat observation (pymarl2's GRU agent of qmix,
+    /// vdn and qplex) rather than entity rows.
     pub fn flat_obs(self) -> bool {
-        matches!(self, Algo::Qmix | Algo::Vdn)
+        matches!(self, Algo::Qmix | Algo::Vdn | Algo::Qplex)
     }
 
     /// Whether this is a value-decomposition learner ([`crate::vd`]).

@@ -116,6 +116,14 @@ pub enum Actor {
         /// Hidden state `[B, H]` (zeros at an episode's start).
         hidden: Vec<f32>,
     },
+    /// The recurrent entity transformer of `--algo transfqmix` / `updet` on entity rows
+    /// (any number of rows); carries each agent's hidden state.
+    Entity {
+        /// The network.
+        agent: Box<crate::vd::EntityAgent>,
+        /// Hidden state `[B, H]` (zeros at an episode's start).
+        hidden: Vec<f32>,
+    },
 }
 
 impl Actor {
@@ -124,6 +132,14 @@ impl Actor {
         Actor::Rnn {
             agent: Box::new(agent),
             cfg,
+            hidden: Vec::new(),
+        }
+    }
+
+    /// A recurrent entity actor with zero hidden state.
+    pub fn entity(agent: crate::vd::EntityAgent) -> Self {
+        Actor::Entity {
+            agent: Box::new(agent),
             hidden: Vec::new(),
         }
     }
@@ -152,13 +168,34 @@ impl Actor {
                 *hidden = to_vec(h);
                 to_vec(q)
             }
+            Actor::Entity { agent, hidden } => {
+                let hd = agent.hidden();
+                if hidden.len() != b * hd {
+                    *hidden = vec![0.0; b * hd];
+                }
+                let x = Tensor::<3>::from_data(
+                    TensorData::new(obs.rows.clone(), [b, d.rows, d.feat]),
+                    device,
+                );
+                let h = Tensor::<2>::from_data(
+                    TensorData::new(std::mem::take(hidden), [b, hd]),
+                    device,
+                );
+                let (q, h) = agent.step(x, h);
+                *hidden = to_vec(h);
+                to_vec(q)
+            }
         }
     }
 
     /// Environment copy `copy` starts a new episode: zero its agents' hidden state.
     pub fn reset_copy(&mut self, copy: usize, agents: usize) {
-        if let Actor::Rnn { cfg, hidden, .. } = self {
-            let hd = cfg.hidden;
+        let (hd, hidden) = match self {
+            Actor::Rnn { cfg, hidden, .. } => (cfg.hidden, hidden),
+            Actor::Entity { agent, hidden } => (agent.hidden(), hidden),
+            Actor::Policy(_) => return,
+        };
+        {
             let lo = (copy * agents * hd).min(hidden.len());
             let hi = ((copy + 1) * agents * hd).min(hidden.len());
             hidden[lo..hi].fill(0.0);
@@ -167,7 +204,7 @@ impl Actor {
 
     /// Sets the recurrent hidden state (ignored by a stateless actor).
     pub fn set_hidden(&mut self, h: Vec<f32>) {
-        if let Actor::Rnn { hidden, .. } = self {
+        if let Actor::Rnn { hidden, .. } | Actor::Entity { hidden, .. } = self {
             *hidden = h;
         }
     }
@@ -175,7 +212,7 @@ impl Actor {
     /// Takes the recurrent hidden state out (empty for a stateless actor).
     pub fn take_hidden(&mut self) -> Vec<f32> {
         match self {
-            Actor::Rnn { hidden, .. } => std::mem::take(hidden),
+            Actor::Rnn { hidden, .. } | Actor::Entity { hidden, .. } => std::mem::take(hidden),
             Actor::Policy(_) => Vec::new(),
         }
     }

@@ -124,6 +124,74 @@ fn agtrl_qmix_trains_resumes_and_evaluates() {
 }
 
 #[test]
+fn qplex_trains_resumes_and_evaluates() {
+    tiny_run("qplex");
+}
+
+#[test]
+fn transfqmix_trains_resumes_and_evaluates() {
+    tiny_run("transfqmix");
+}
+
+#[test]
+fn updet_trains_resumes_and_evaluates() {
+    tiny_run("updet");
+}
+
+#[test]
+fn entity_model_evaluates_at_other_team_sizes() {
+    // The entity agents read any number of rows: a Spread N = 3 model runs at N = 4.
+    let dir = std::env::temp_dir().join(format!("agtrl-vd-entity-n-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    ok(&agtrl(
+        &[
+            "train",
+            "--env",
+            "spread",
+            "--algo",
+            "transfqmix",
+            "--steps",
+            "100",
+            "--seed",
+            "1",
+            "--eval-episodes",
+            "0",
+            "--quiet",
+            "--n-envs",
+            "2",
+            "--episodes-per-update",
+            "2",
+            "--batch-episodes",
+            "2",
+        ],
+        Some(&dir),
+    ));
+    let (_, meta) =
+        agtrl_train::store::load_tensors(&dir.join("model.safetensors")).expect("model file");
+    assert!(meta.contains_key(agtrl_train::vd::ENTITY_CONFIG_KEY));
+    let report = dir.join("n4.json");
+    ok(&agtrl(
+        &[
+            "eval",
+            "--run",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--agents",
+            "4",
+            "--json",
+            report.to_str().unwrap(),
+        ],
+        None,
+    ));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["episodes"], 2);
+    assert!(r["mean_return"].as_f64().unwrap().is_finite());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn recurrent_model_is_not_an_agtrl_policy() {
     let dir = std::env::temp_dir().join(format!("agtrl-vd-rnnfile-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -163,7 +231,16 @@ fn recurrent_model_is_not_an_agtrl_policy() {
 #[test]
 fn dry_run_prints_every_learner() {
     let out = ok(&agtrl(&["train", "--env", "spread", "--dry-run"], None));
-    for algo in ["ppo", "qmix", "vdn", "agtrl-vd", "agtrl-qmix"] {
+    for algo in [
+        "ppo",
+        "qmix",
+        "vdn",
+        "agtrl-vd",
+        "agtrl-qmix",
+        "qplex",
+        "transfqmix",
+        "updet",
+    ] {
         assert!(
             out.lines()
                 .any(|l| l.split_whitespace().next() == Some(algo)),

@@ -73,6 +73,9 @@ fn mixer_out(kind: MixerKind, f: &Value) -> Vec<f32> {
         embed: usize_of(&m["embed"]),
         hypernet_embed: usize_of(&m["hypernet_embed"]),
         heads: 1,
+        actions: 0,
+        entity_feat: 0,
+        layers: 0,
         ffn: 1,
     };
     let dev = agtrl_train::backend::device();

@@ -19,6 +19,9 @@ fn cfg(kind: MixerKind) -> MixerConfig {
         embed: 32,
         hypernet_embed: 32,
         heads: 4,
+        actions: 0,
+        entity_feat: 0,
+        layers: 0,
         ffn: 64,
     }
 }
@@ -253,9 +256,11 @@ fn mixer_kind_parse() {
     assert_eq!(MixerKind::parse("qmix"), Ok(MixerKind::Qmix));
     assert_eq!(MixerKind::parse("transformer"), Ok(MixerKind::Transformer));
     assert_eq!(MixerKind::parse("vdn"), Ok(MixerKind::Vdn));
-    let e = MixerKind::parse("qplex").unwrap_err();
+    assert_eq!(MixerKind::parse("qplex"), Ok(MixerKind::Qplex));
+    assert_eq!(MixerKind::parse("transfqmix"), Ok(MixerKind::Transfqmix));
+    let e = MixerKind::parse("qtran").unwrap_err();
     assert!(
-        e.contains("qmix") && e.contains("transformer") && e.contains("vdn"),
+        e.contains("qmix") && e.contains("transformer") && e.contains("vdn") && e.contains("qplex"),
         "{e}"
     );
 }

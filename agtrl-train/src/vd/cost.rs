@@ -57,8 +57,9 @@ pub fn policy_macs(cfg: &PolicyConfig, rows: usize) -> usize {
     macs + h * a
 }
 
-/// Multiply-adds of one mixer forward (one `Q_tot`).
-pub fn mixer_macs(cfg: &MixerConfig) -> usize {
+/// Multiply-adds of one mixer forward (one `Q_tot`); `entities` = the state entity tokens
+/// TransfQMix's mixer reads (`N·R`).
+pub fn mixer_macs(cfg: &MixerConfig, entities: usize) -> usize {
     let (n, s, h, e, he, f) = (
         cfg.agents,
         cfg.state_dim,
@@ -69,6 +70,10 @@ pub fn mixer_macs(cfg: &MixerConfig) -> usize {
     );
     match cfg.kind {
         MixerKind::Vdn => 0,
+        MixerKind::Qplex => super::qplex::macs(n, cfg.actions, s, he),
+        MixerKind::Transfqmix => {
+            super::transf::mixer_macs(cfg.entity_feat, e, cfg.layers, f, entities, n)
+        }
         MixerKind::Qmix => s * he + he * n * e + s * e + s * he + he * e + s * e + e + n * e + e,
         MixerKind::Transformer => {
             let t = n + 1;
@@ -124,11 +129,15 @@ pub fn cost(
         agent_hidden: match vd.agent {
             AgentKind::Agtrl => pcfg.hidden,
             AgentKind::Rnn => vd.rnn_hidden,
+            AgentKind::Entity => vd.entity_hidden,
         },
         embed: vd.mixer_embed,
         hypernet_embed: vd.hypernet_embed,
         heads: vd.mixer_heads,
         ffn: vd.mixer_ffn,
+        actions,
+        entity_feat: feat,
+        layers: vd.mixer_layers,
     };
     let (agent_params, agent_macs) = match vd.agent {
         AgentKind::Agtrl => (count(&param_names(&pcfg)), policy_macs(&pcfg, rows)),
@@ -141,12 +150,24 @@ pub fn cost(
             };
             (r.params(), r.macs())
         }
+        AgentKind::Entity => {
+            let e = super::transf::EntityConfig {
+                feat,
+                hidden: vd.entity_hidden,
+                heads: vd.entity_heads,
+                layers: vd.entity_layers,
+                ffn: vd.entity_ffn,
+                n_actions: actions,
+                q_from: vd.entity_q,
+            };
+            (e.params(), e.macs(rows))
+        }
     };
     Ok(Cost {
         algo,
         agent_params,
         agent_flops: 2 * agent_macs,
         central_params: count(&mixer_names(&mcfg)),
-        central_flops: 2 * mixer_macs(&mcfg),
+        central_flops: 2 * mixer_macs(&mcfg, agents * rows),
     })
 }

@@ -11,9 +11,10 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use super::mixer::{Mixer, MixerConfig, mixer_names};
+use super::mixer::{MixExtra, Mixer, MixerConfig, MixerKind, mixer_names};
 use super::replay::{Episode, EpisodeBuffer, EpisodeShape};
 use super::rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig, with_agent_ids};
+use super::transf::{ENTITY_CONFIG_KEY, EntityAgent, EntityConfig};
 use super::{AgentKind, VdConfig};
 use crate::data::{EnvBatch, ObsBatch, obs_tensors, to_vec};
 use crate::inference::Actor;
@@ -41,6 +42,8 @@ pub struct Agent {
     pub agtrl: Option<Policy>,
     /// pymarl2's GRU agent.
     pub rnn: Option<RnnAgent>,
+    /// The recurrent entity transformer (TransfQMix, UPDeT).
+    pub entity: Option<EntityAgent>,
 }
 
 impl Agent {
@@ -63,6 +66,12 @@ impl Agent {
     ) -> (Tensor<2>, Tensor<2>) {
         let n = shape.agents;
         let m = b * t * n;
+        if let Some(e) = &self.entity {
+            return e.unroll(Tensor::<5>::from_data(
+                TensorData::new(rows, [b, t, n, shape.rows, shape.feat]),
+                device,
+            ));
+        }
         match (&self.agtrl, &self.rnn) {
             (Some(p), _) => {
                 let dims = crate::data::Dims {
@@ -89,6 +98,9 @@ impl Agent {
     }
 
     fn to_tensors(&self, pcfg: &PolicyConfig) -> Vec<NamedTensor> {
+        if let Some(e) = &self.entity {
+            return e.to_tensors();
+        }
         match (&self.agtrl, &self.rnn) {
             (Some(p), _) => p.to_tensors(pcfg),
             (None, Some(r)) => r.to_tensors(),
@@ -248,6 +260,7 @@ pub struct Vd {
     cfg: VdConfig,
     policy_cfg: PolicyConfig,
     rnn_cfg: RnnConfig,
+    entity_cfg: EntityConfig,
     mixer_cfg: MixerConfig,
     seed: u64,
     device: Device,
@@ -276,11 +289,15 @@ pub fn mixer_config(
         agent_hidden: match cfg.agent {
             AgentKind::Agtrl => policy.hidden,
             AgentKind::Rnn => cfg.rnn_hidden,
+            AgentKind::Entity => cfg.entity_hidden,
         },
         embed: cfg.mixer_embed,
         hypernet_embed: cfg.hypernet_embed,
         heads: cfg.mixer_heads,
         ffn: cfg.mixer_ffn,
+        actions: policy.n_actions,
+        entity_feat: policy.feat_dim,
+        layers: cfg.mixer_layers,
     }
 }
 
@@ -335,7 +352,7 @@ pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_
 
 fn build(
     kind: AgentKind,
-    (policy_cfg, rnn_cfg): (&PolicyConfig, &RnnConfig),
+    (policy_cfg, rnn_cfg, entity_cfg): (&PolicyConfig, &RnnConfig, &EntityConfig),
     mixer_cfg: &MixerConfig,
     tensors: &[NamedTensor],
     device: &Device,
@@ -349,10 +366,22 @@ fn build(
         AgentKind::Agtrl => Agent {
             agtrl: Some(Policy::from_tensors(policy_cfg, &policy_only, device)?),
             rnn: None,
+            entity: None,
         },
         AgentKind::Rnn => Agent {
             agtrl: None,
             rnn: Some(RnnAgent::from_tensors(rnn_cfg, &policy_only, 1, device)?),
+            entity: None,
+        },
+        AgentKind::Entity => Agent {
+            agtrl: None,
+            rnn: None,
+            entity: Some(EntityAgent::from_tensors(
+                entity_cfg,
+                &policy_only,
+                1,
+                device,
+            )?),
         },
     };
     Ok(VdModel {
@@ -372,6 +401,45 @@ pub fn rnn_config(cfg: &VdConfig, envs: &EnvBatch) -> RnnConfig {
     }
 }
 
+/// The entity agent's sizes for these environments.
+pub fn entity_config(cfg: &VdConfig, envs: &EnvBatch) -> EntityConfig {
+    let d = envs.dims;
+    EntityConfig {
+        feat: d.feat,
+        hidden: cfg.entity_hidden,
+        heads: cfg.entity_heads,
+        layers: cfg.entity_layers,
+        ffn: cfg.entity_ffn,
+        n_actions: d.actions,
+        q_from: cfg.entity_q,
+    }
+}
+
+/// Hidden state size of a recurrent agent (0 for the stateless AGTRL agent).
+fn recurrent_hidden(cfg: &VdConfig) -> usize {
+    match cfg.agent {
+        AgentKind::Agtrl => 0,
+        AgentKind::Rnn => cfg.rnn_hidden,
+        AgentKind::Entity => cfg.entity_hidden,
+    }
+}
+
+/// One-hot rows of `idx` over `a` classes, `[idx.len(), a]` row-major (flattened).
+fn one_hot(idx: impl Iterator<Item = usize>, a: usize) -> Vec<f32> {
+    let mut out = Vec::new();
+    for k in idx {
+        let start = out.len();
+        out.resize(start + a, 0.0);
+        out[start + k.min(a.saturating_sub(1))] = 1.0;
+    }
+    out
+}
+
+/// Max over the available actions (none available → the max over all).
+fn max_available(q: &[f32], avail: &[bool]) -> f32 {
+    q[greedy(q, avail)]
+}
+
 const TARGET: &str = "target.";
 
 impl Vd {
@@ -384,17 +452,19 @@ impl Vd {
     ) -> Result<Self, TrainError> {
         let (_, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         let rnn_cfg = rnn_config(&cfg, &envs);
+        let entity_cfg = entity_config(&cfg, &envs);
         let device = train_device();
         let mut rng = SplitMix::new(seed);
         let agent_names = match cfg.agent {
             AgentKind::Agtrl => param_names(&policy_cfg),
             AgentKind::Rnn => rnn_cfg.names(),
+            AgentKind::Entity => entity_cfg.names(),
         };
         let mut tensors = init_tensors(&agent_names, &mut rng, cfg.head_gain);
         tensors.extend(init_tensors(&mixer_names(&mixer_cfg), &mut rng, 1.0));
         let model = build(
             cfg.agent,
-            (&policy_cfg, &rnn_cfg),
+            (&policy_cfg, &rnn_cfg, &entity_cfg),
             &mixer_cfg,
             &tensors,
             &device,
@@ -412,10 +482,7 @@ impl Vd {
             act_rng: SplitMix::new(seed ^ 0x5851_F42D_4C95_7F2D).next_u64(),
             train_rng: SplitMix::new(seed ^ 0x1405_7B7E_F767_814F).next_u64(),
             episodes: vec![1; envs.len()],
-            hidden: match cfg.agent {
-                AgentKind::Agtrl => Vec::new(),
-                AgentKind::Rnn => vec![0.0; envs.batch() * rnn_cfg.hidden],
-            },
+            hidden: vec![0.0; envs.batch() * recurrent_hidden(&cfg)],
         };
         let optim = make_optim(&cfg);
         let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
@@ -437,15 +504,18 @@ impl Vd {
     ) -> Result<Self, TrainError> {
         let (shape, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         let rnn_cfg = rnn_config(&cfg, &envs);
-        if cfg.agent == AgentKind::Rnn && state.hidden.len() != envs.batch() * rnn_cfg.hidden {
+        let entity_cfg = entity_config(&cfg, &envs);
+        let hd = recurrent_hidden(&cfg);
+        if hd > 0 && state.hidden.len() != envs.batch() * hd {
             return Err(TrainError::Checkpoint(format!(
                 "the recurrent agent's hidden state has {} values, expected {}",
                 state.hidden.len(),
-                envs.batch() * rnn_cfg.hidden
+                envs.batch() * hd
             )));
         }
         Ok(Vd {
             rnn_cfg,
+            entity_cfg,
             optim,
             buffer: EpisodeBuffer::new(shape, cfg.buffer_episodes),
             current: vec![Episode::new(shape); envs.len()],
@@ -502,7 +572,8 @@ impl Vd {
             })
             .collect();
         let rnn_cfg = rnn_config(&cfg, &envs);
-        let sizes = (&policy_cfg, &rnn_cfg);
+        let entity_cfg = entity_config(&cfg, &envs);
+        let sizes = (&policy_cfg, &rnn_cfg, &entity_cfg);
         let model = build(cfg.agent, sizes, &mixer_cfg, &online_t, &device)?;
         let target = build(
             cfg.agent,
@@ -653,6 +724,9 @@ impl Vd {
     /// The current agent network as a greedy evaluation actor.
     pub fn actor(&self) -> Actor {
         let a = self.model().valid().agent;
+        if let Some(e) = a.entity {
+            return Actor::entity(e);
+        }
         match (a.agtrl, a.rnn) {
             (Some(p), _) => Actor::Policy(Box::new(p)),
             (None, Some(r)) => Actor::rnn(r, self.rnn_cfg.clone()),
@@ -665,6 +739,7 @@ impl Vd {
         match self.cfg.agent {
             AgentKind::Agtrl => self.policy_cfg.hidden,
             AgentKind::Rnn => self.cfg.rnn_hidden,
+            AgentKind::Entity => self.cfg.entity_hidden,
         }
     }
 
@@ -711,10 +786,44 @@ impl Vd {
         let h_now: Tensor<3> = h.reshape([tt, n, hd]).narrow(0, 0, l);
         let st =
             Tensor::<2>::from_data(TensorData::new(ep.state[..l * s].to_vec(), [l, s]), &inner);
-        let q_tot = to_vec(model.mixer.forward(
+        let (r, dd) = (sh.rows, sh.feat);
+        let extra = match self.mixer_cfg.kind {
+            MixerKind::Qplex => {
+                let q_max: Vec<f32> = (0..l * n)
+                    .map(|k| max_available(&q[k * a..(k + 1) * a], &ep.avail[k * a..(k + 1) * a]))
+                    .collect();
+                let taken = one_hot(ep.actions[..l * n].iter().map(|&x| x as usize), a);
+                MixExtra {
+                    q_max: Some(Tensor::<2>::from_data(
+                        TensorData::new(q_max, [l, n]),
+                        &inner,
+                    )),
+                    actions: Some(Tensor::<2>::from_data(
+                        TensorData::new(taken, [l, n * a]),
+                        &inner,
+                    )),
+                    entities: None,
+                    steps: l,
+                }
+            }
+            MixerKind::Transfqmix => MixExtra {
+                entities: Some(
+                    Tensor::<3>::from_data(
+                        TensorData::new(ep.rows.clone(), [tt, n * r, dd]),
+                        &inner,
+                    )
+                    .narrow(0, 0, l),
+                ),
+                steps: l,
+                ..MixExtra::default()
+            },
+            _ => MixExtra::default(),
+        };
+        let q_tot = to_vec(model.mixer.forward_ext(
             Tensor::<2>::from_data(TensorData::new(chosen, [l, n]), &inner),
             st,
             h_now,
+            &extra,
         ));
         Ok(q_tot[..ep.len()].to_vec())
     }
@@ -839,6 +948,8 @@ impl Vd {
         let bsz = self.cfg.batch_episodes;
         let eps = self.buffer.sample(bsz, rng)?;
         let mb = bsz * tt * n;
+        let kind = self.mixer_cfg.kind;
+        let (qplex, transf) = (kind == MixerKind::Qplex, kind == MixerKind::Transfqmix);
         let mut rows = Vec::with_capacity(mb * r * dd);
         let mut allow = Vec::with_capacity(mb * r * r);
         for e in &eps {
@@ -858,6 +969,18 @@ impl Vd {
         let dev = self.device.clone();
         let inner = dev.clone().inner();
         let h = self.agent_hidden();
+        // TransfQMix's mixer tokens: every agent's entity rows at slots 0..L (online) and
+        // 1..=L (target).
+        let entities = |device: &Device, from: usize| -> Tensor<3> {
+            Tensor::<4>::from_data(TensorData::new(rows.clone(), [bsz, tt, n * r, dd]), device)
+                .narrow(1, from, l)
+                .reshape([bsz * l, n * r, dd])
+        };
+        let (ent_now, ent_next) = if transf {
+            (Some(entities(&dev, 0)), Some(entities(&inner, 1)))
+        } else {
+            (None, None)
+        };
         // Dropout masks of the AGTRL agent (host RNG, so the run stays deterministic).
         let p = self.cfg.dropout;
         let drop: Vec<Tensor<3>> = if p > 0.0 && self.cfg.agent == AgentKind::Agtrl {
@@ -892,7 +1015,10 @@ impl Vd {
                 .episodes(&self.policy_cfg, &sh, rows, allow, (bsz, tt), &dev, &drop);
         let q_host = to_vec(q_all.clone().inner());
         // Double Q: the online network picks a* at t+1, the target network values it.
+        // QPLEX also reads the target's greedy maxima and a* (one-hot) at t+1, and the
+        // online maxima at t.
         let mut q_next = vec![0.0f32; bsz * l * n];
+        let (mut best_next, mut qt_max_next, mut q_max_now) = (Vec::new(), Vec::new(), Vec::new());
         for (bi, e) in eps.iter().enumerate() {
             for t in 0..l {
                 for ag in 0..n {
@@ -900,17 +1026,46 @@ impl Vd {
                     let av = &e.avail[((t + 1) * n + ag) * a..((t + 1) * n + ag + 1) * a];
                     let best = greedy(&q_host[slot * a..(slot + 1) * a], av);
                     q_next[(bi * l + t) * n + ag] = qt[slot * a + best];
+                    if qplex {
+                        best_next.push(best);
+                        qt_max_next.push(max_available(&qt[slot * a..(slot + 1) * a], av));
+                        let now = slot - n;
+                        let av_now = &e.avail[(t * n + ag) * a..(t * n + ag + 1) * a];
+                        q_max_now.push(max_available(&q_host[now * a..(now + 1) * a], av_now));
+                    }
                 }
             }
         }
+        let qplex_extra = |device: &Device, q_max: Vec<f32>, onehot: Vec<f32>| MixExtra {
+            q_max: Some(Tensor::<2>::from_data(
+                TensorData::new(q_max, [bsz * l, n]),
+                device,
+            )),
+            actions: Some(Tensor::<2>::from_data(
+                TensorData::new(onehot, [bsz * l, n * a]),
+                device,
+            )),
+            entities: None,
+            steps: l,
+        };
+        let extra_next = if qplex {
+            qplex_extra(&inner, qt_max_next, one_hot(best_next.into_iter(), a))
+        } else {
+            MixExtra {
+                entities: ent_next,
+                steps: l,
+                ..MixExtra::default()
+            }
+        };
         let ht_next: Tensor<3> =
             ht.reshape([bsz, tt, n, h])
                 .narrow(1, 1, l)
                 .reshape([bsz * l, n, h]);
-        let qtot_next = to_vec(self.target.mixer.forward(
+        let qtot_next = to_vec(self.target.mixer.forward_ext(
             Tensor::<2>::from_data(TensorData::new(q_next, [bsz * l, n]), &inner),
             Tensor::<2>::from_data(TensorData::new(st_next, [bsz * l, s]), &inner),
             ht_next,
+            &extra_next,
         ));
         let (gamma, lambda) = (self.cfg.gamma as f32, self.cfg.td_lambda as f32);
         let mut y = Vec::with_capacity(bsz * l);
@@ -929,6 +1084,16 @@ impl Vd {
         }
         let n_filled: f32 = mask.iter().sum::<f32>().max(1.0);
         // Online chosen Q and Q_tot.
+        let extra_now = if qplex {
+            let taken = one_hot(acts.iter().map(|&x| x as usize), a);
+            qplex_extra(&dev, q_max_now, taken)
+        } else {
+            MixExtra {
+                entities: ent_now,
+                steps: l,
+                ..MixExtra::default()
+            }
+        };
         let acts = Tensor::<2, Int>::from_data(TensorData::new(acts, [bsz * l * n, 1]), &dev);
         let q_chosen: Tensor<2> = q_all
             .reshape([bsz, tt, n, a])
@@ -942,7 +1107,7 @@ impl Vd {
             .reshape([bsz * l, n, h])
             .detach();
         let st_now = Tensor::<2>::from_data(TensorData::new(st_now, [bsz * l, s]), &dev);
-        let qtot = model.mixer.forward(q_chosen, st_now, h_now);
+        let qtot = model.mixer.forward_ext(q_chosen, st_now, h_now, &extra_now);
         let y = Tensor::<1>::from_data(TensorData::new(y, [bsz * l]), &dev);
         let mask_t = Tensor::<1>::from_data(TensorData::new(mask, [bsz * l]), &dev);
         let qtot_mean = (qtot.clone() * mask_t.clone()).sum() / n_filled;
@@ -1094,12 +1259,17 @@ impl Learner for Vd {
     }
 
     fn model_metadata(&self) -> Option<(String, String)> {
-        (self.cfg.agent == AgentKind::Rnn).then(|| {
-            (
+        match self.cfg.agent {
+            AgentKind::Agtrl => None,
+            AgentKind::Rnn => Some((
                 RNN_CONFIG_KEY.to_string(),
                 serde_json::to_string(&self.rnn_cfg).unwrap_or_default(),
-            )
-        })
+            )),
+            AgentKind::Entity => Some((
+                ENTITY_CONFIG_KEY.to_string(),
+                serde_json::to_string(&self.entity_cfg).unwrap_or_default(),
+            )),
+        }
     }
 
     fn checkpoint(&self) -> Result<Checkpoint, TrainError> {

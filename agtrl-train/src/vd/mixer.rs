@@ -44,17 +44,23 @@ pub enum MixerKind {
     Transformer,
     /// VDN (Sunehag et al. 2018): `Q_tot = Σ_i Q_i`, no parameters.
     Vdn,
+    /// QPLEX's duplex dueling mixer ([`super::qplex`]).
+    Qplex,
+    /// TransfQMix's recurrent transformer mixer ([`super::transf`]).
+    Transfqmix,
 }
 
 impl MixerKind {
-    /// Parses `qmix` / `transformer`; the error lists the valid names.
+    /// Parses a mixer name; the error lists the valid names.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s {
             "qmix" => Ok(MixerKind::Qmix),
             "transformer" => Ok(MixerKind::Transformer),
             "vdn" => Ok(MixerKind::Vdn),
+            "qplex" => Ok(MixerKind::Qplex),
+            "transfqmix" => Ok(MixerKind::Transfqmix),
             _ => Err(format!(
-                "unknown mixer `{s}`; valid: qmix, transformer, vdn"
+                "unknown mixer `{s}`; valid: qmix, transformer, vdn, qplex, transfqmix"
             )),
         }
     }
@@ -79,6 +85,15 @@ pub struct MixerConfig {
     pub heads: usize,
     /// Transformer mixer FFN width.
     pub ffn: usize,
+    /// Actions per agent (QPLEX's importance weights read the one-hot joint action).
+    #[serde(default)]
+    pub actions: usize,
+    /// Features of a state entity row (TransfQMix's mixer tokens).
+    #[serde(default)]
+    pub entity_feat: usize,
+    /// Transformer blocks (TransfQMix's mixer).
+    #[serde(default)]
+    pub layers: usize,
 }
 
 impl MixerConfig {
@@ -97,7 +112,23 @@ impl MixerConfig {
                 return Err(format!("mixer {name} must be > 0"));
             }
         }
-        if self.kind == MixerKind::Transformer && !self.embed.is_multiple_of(self.heads) {
+        if self.kind == MixerKind::Qplex && self.actions == 0 {
+            return Err("the QPLEX mixer needs actions > 0".into());
+        }
+        if self.kind == MixerKind::Transfqmix {
+            if self.entity_feat == 0 || self.layers == 0 {
+                return Err("the TransfQMix mixer needs entity_feat > 0 and layers > 0".into());
+            }
+            if self.embed != self.agent_hidden {
+                return Err(format!(
+                    "the TransfQMix mixer's width ({}) must equal the agents' hidden size ({}): their hidden states are its tokens",
+                    self.embed, self.agent_hidden
+                ));
+            }
+        }
+        if matches!(self.kind, MixerKind::Transformer | MixerKind::Transfqmix)
+            && !self.embed.is_multiple_of(self.heads)
+        {
             return Err(format!(
                 "mixer embed ({}) must be divisible by its heads ({})",
                 self.embed, self.heads
@@ -124,6 +155,10 @@ pub fn mixer_names(cfg: &MixerConfig) -> Vec<(String, Vec<usize>)> {
     };
     match cfg.kind {
         MixerKind::Vdn => {}
+        MixerKind::Qplex => out = super::qplex::names(n, cfg.actions, s, he),
+        MixerKind::Transfqmix => {
+            out = super::transf::mixer_names(cfg.entity_feat, e, cfg.layers, f)
+        }
         MixerKind::Qmix => {
             lin("hyper_w1.0", he, s);
             lin("hyper_w1.2", n * e, he);
@@ -261,20 +296,81 @@ impl TransformerMixer {
     }
 }
 
-/// One of the mixers: QMIX or the transformer mixer when that field is `Some`, VDN's
-/// parameter-free sum when both are `None`.
+/// What some mixers read besides the chosen Q values, the state and the agents' hidden
+/// states.
+#[derive(Clone, Debug, Default)]
+pub struct MixExtra {
+    /// QPLEX: each agent's greedy maximum `max_a Q_i(a)` over its available actions,
+    /// `[M, N]`. Without it the chosen actions are taken to be the greedy ones (the
+    /// advantage term is 0).
+    pub q_max: Option<Tensor<2>>,
+    /// QPLEX: the joint action, one-hot per agent, `[M, N·A]`.
+    pub actions: Option<Tensor<2>>,
+    /// TransfQMix: the state entity rows `[M, K, D]` (required by that mixer).
+    pub entities: Option<Tensor<3>>,
+    /// TransfQMix: steps per sequence T (`M = B·T`, (sequence, step) order; the mixer's
+    /// recurrent token restarts at each sequence). 0 = every sample its own sequence.
+    pub steps: usize,
+}
+
+/// One of the mixers: the one whose field is `Some`, VDN's parameter-free sum when all
+/// are `None`.
 #[derive(Module, Debug)]
 pub struct Mixer {
     /// QMIX, when selected.
     pub qmix: Option<Qmix>,
     /// The transformer mixer, when selected.
     pub transformer: Option<TransformerMixer>,
+    /// QPLEX, when selected.
+    pub qplex: Option<super::qplex::Qplex>,
+    /// TransfQMix's mixer, when selected.
+    pub transf: Option<super::transf::TransfMixer>,
 }
 
 impl Mixer {
+    /// [`Self::forward_ext`] without extras (QPLEX then takes the chosen actions as greedy;
+    /// TransfQMix's mixer panics: it needs the state entities).
+    ///
     /// # Shapes
     /// - q: `[M, N]`, state: `[M, S]`, h: `[M, N, H]` (ignored by QMIX) → `[M]`
     pub fn forward(&self, q: Tensor<2>, state: Tensor<2>, h: Tensor<3>) -> Tensor<1> {
+        self.forward_ext(q, state, h, &MixExtra::default())
+    }
+
+    /// `Q_tot`.
+    ///
+    /// # Shapes
+    /// - q: `[M, N]`, state: `[M, S]`, h: `[M, N, H]` (ignored by QMIX and QPLEX), extra
+    ///   as [`MixExtra`] documents → `[M]`
+    ///
+    /// # Panics
+    /// TransfQMix's mixer without `extra.entities`.
+    pub fn forward_ext(
+        &self,
+        q: Tensor<2>,
+        state: Tensor<2>,
+        h: Tensor<3>,
+        extra: &MixExtra,
+    ) -> Tensor<1> {
+        if let Some(m) = &self.qplex {
+            let [rows, n] = q.dims();
+            let q_max = extra.q_max.clone().unwrap_or_else(|| q.clone());
+            let a = m.actions[0].l0.weight.dims()[0] - state.dims()[1];
+            let actions = extra
+                .actions
+                .clone()
+                .unwrap_or_else(|| Tensor::<2>::zeros([rows, a], &q.device()));
+            debug_assert_eq!(a % n.max(1), 0);
+            return m.forward(q, q_max, actions, state);
+        }
+        if let Some(m) = &self.transf {
+            let ent = extra
+                .entities
+                .clone()
+                .expect("the TransfQMix mixer reads the state entities (MixExtra::entities)");
+            let steps = if extra.steps == 0 { 1 } else { extra.steps };
+            return m.forward(q, h.detach(), ent, steps);
+        }
         match (&self.qmix, &self.transformer) {
             (Some(m), _) => m.forward(q, state),
             (None, Some(m)) => m.forward(q, state, h),
@@ -307,10 +403,23 @@ impl Mixer {
             id_base,
             device,
         };
+        let none = Mixer {
+            qmix: None,
+            transformer: None,
+            qplex: None,
+            transf: None,
+        };
         Ok(match cfg.kind {
-            MixerKind::Vdn => Mixer {
-                qmix: None,
-                transformer: None,
+            MixerKind::Vdn => none,
+            MixerKind::Qplex => Mixer {
+                qplex: Some(super::qplex::Qplex::load(&src)?),
+                ..none
+            },
+            MixerKind::Transfqmix => Mixer {
+                transf: Some(super::transf::TransfMixer::load(
+                    &src, cfg.layers, cfg.heads,
+                )?),
+                ..none
             },
             MixerKind::Qmix => Mixer {
                 qmix: Some(Qmix {
@@ -321,10 +430,9 @@ impl Mixer {
                     agents: cfg.agents,
                     embed: cfg.embed,
                 }),
-                transformer: None,
+                ..none
             },
             MixerKind::Transformer => Mixer {
-                qmix: None,
                 transformer: Some(TransformerMixer {
                     agent_embed: src.dense("agent_embed")?,
                     state_embed: src.dense("state_embed")?,
@@ -346,6 +454,7 @@ impl Mixer {
                     v: vec![src.dense("v.0")?, src.dense("v.2")?],
                     heads: cfg.heads,
                 }),
+                ..none
             },
         })
     }
@@ -353,6 +462,12 @@ impl Mixer {
     /// The weights as `mixer.*` named tensors (PyTorch layout).
     pub fn to_tensors(&self) -> Vec<NamedTensor> {
         let mut out = Vec::new();
+        if let Some(m) = &self.qplex {
+            m.to_tensors(&mut out);
+        }
+        if let Some(m) = &self.transf {
+            m.to_tensors(&mut out);
+        }
         if let Some(m) = &self.qmix {
             push(&mut out, "hyper_w1.0", &m.hyper_w1[0]);
             push(&mut out, "hyper_w1.2", &m.hyper_w1[1]);
@@ -464,10 +579,10 @@ impl Src<'_> {
         })
     }
 
-    fn norm(&self, prefix: &str) -> Result<Norm, BuildError> {
-        let (g, shape, gid) = self.get(&format!("mixer.{prefix}.weight"))?;
+    pub(crate) fn norm(&self, prefix: &str) -> Result<Norm, BuildError> {
+        let (g, shape, gid) = self.get(&format!("{}{prefix}.weight", self.scope))?;
         let h = shape[0];
-        let (b, _, bid) = self.get(&format!("mixer.{prefix}.bias"))?;
+        let (b, _, bid) = self.get(&format!("{}{prefix}.bias", self.scope))?;
         Ok(Norm {
             gamma: self.param(gid, g.data.clone(), [h]),
             beta: self.param(bid, b.data.clone(), [h]),

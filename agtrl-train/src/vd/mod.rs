@@ -7,9 +7,14 @@
 //! - `vdn`: the same agent + `Q_tot = Σ Q_i` ([`MixerKind::Vdn`]);
 //! - `agtrl-vd` (aliases `vd`, `vd:transformer`): the AGTRL graph-transformer network + the
 //!   paper's transformer mixer (Fig. 2, [`TransformerMixer`]);
-//! - `agtrl-qmix` (alias `vd:qmix`): the AGTRL network + the QMIX mixer.
+//! - `agtrl-qmix` (alias `vd:qmix`): the AGTRL network + the QMIX mixer;
+//! - `qplex`: the GRU agent + QPLEX's duplex dueling mixer ([`qplex`]);
+//! - `transfqmix`: TransfQMix's recurrent transformer agent over entity tokens (the AGTRL
+//!   rows, no graph mask) + its recurrent transformer mixer ([`transf`]);
+//! - `updet`: the same entity agent with UPDeT's policy decoupling (Q from the agent's own
+//!   entity token) + the QMIX mixer.
 //!
-//! QPLEX, UPDeT, TransfQMix and QTRAN are not implemented.
+//! QTRAN is not implemented (see agtrl-train's README).
 //!
 //! Runs use PPO's run folder layout (config, metrics, checkpoints, `model.safetensors` = the
 //! agent network). The AGTRL agent's model file is a plain AGTRL policy that agtrl-export
@@ -64,9 +69,11 @@
 pub mod cost;
 pub mod learner;
 pub mod mixer;
+pub mod qplex;
 /// The episode replay buffer (its own module: the learner seam's errors use it too).
 pub use crate::replay;
 pub mod rnn;
+pub mod transf;
 
 use std::path::Path;
 
@@ -77,6 +84,7 @@ pub use learner::{Vd, VdModel, VdState, agent_forward, clip_global_norm, lambda_
 pub use mixer::{Mixer, MixerConfig, MixerKind, Qmix, TransformerMixer};
 pub use replay::{Episode, EpisodeBuffer, EpisodeShape, ReplayError};
 pub use rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig};
+pub use transf::{ENTITY_CONFIG_KEY, EntityAgent, EntityConfig, QFrom};
 
 use crate::config::{Algo, TrainConfig};
 use crate::inference::{EvalOverrides, build_envs};
@@ -137,6 +145,18 @@ pub struct VdConfig {
     pub mixer_heads: usize,
     /// Transformer mixer FFN width.
     pub mixer_ffn: usize,
+    /// Transformer blocks of TransfQMix's mixer.
+    pub mixer_layers: usize,
+    /// Entity agent (transfqmix, updet): token width = hidden state size.
+    pub entity_hidden: usize,
+    /// Entity agent: attention heads.
+    pub entity_heads: usize,
+    /// Entity agent: transformer blocks.
+    pub entity_layers: usize,
+    /// Entity agent: FFN width.
+    pub entity_ffn: usize,
+    /// Entity agent: which output token feeds the Q head.
+    pub entity_q: QFrom,
     /// Scale of the initial Q head.
     pub head_gain: f32,
     /// Refuse replay buffers whose padded episodes would need more bytes than this.
@@ -169,6 +189,12 @@ impl Default for VdConfig {
             hypernet_embed: 32,
             mixer_heads: 4,
             mixer_ffn: 64,
+            mixer_layers: 2,
+            entity_hidden: 32,
+            entity_heads: 8,
+            entity_layers: 2,
+            entity_ffn: 128,
+            entity_q: QFrom::Hidden,
             head_gain: 1.0,
             max_buffer_bytes: 8 << 30,
         }
@@ -196,6 +222,12 @@ impl VdConfig {
             hypernet_embed: 64,
             ..base.clone()
         };
+        let entity = VdConfig {
+            agent: AgentKind::Entity,
+            dropout: 0.0,
+            global_grad_clip: true,
+            ..base.clone()
+        };
         Ok(match algo {
             Algo::AgtrlVd => agtrl,
             Algo::AgtrlQmix => VdConfig {
@@ -209,6 +241,33 @@ impl VdConfig {
             Algo::Vdn => VdConfig {
                 mixer: MixerKind::Vdn,
                 ..rnn
+            },
+            // pymarl2's qplex.yaml: hypernet_embed = adv_hypernet_embed = 64, TD(λ) 0.6.
+            Algo::Qplex => VdConfig {
+                mixer: MixerKind::Qplex,
+                ..rnn
+            },
+            // JaxMARL's transf_qmix_mpe.yaml: hidden 32, 2 blocks, 8 heads, FFN 128 in the
+            // agent and the mixer; the rest is Table 3 (its γ 0.9 for MPE is not taken).
+            Algo::Transfqmix => VdConfig {
+                agent: AgentKind::Entity,
+                mixer: MixerKind::Transfqmix,
+                mixer_embed: 32,
+                mixer_heads: 8,
+                mixer_ffn: 128,
+                mixer_layers: 2,
+                ..entity
+            },
+            // UPDeT (Hu et al. 2021): the entity agent, Q from the agent's own token; its
+            // pymarl config's emb 32, depth 2; 4 heads (32 must split evenly into them);
+            // pymarl's QMIX mixer (hypernet_embed 64).
+            Algo::Updet => VdConfig {
+                agent: AgentKind::Entity,
+                mixer: MixerKind::Qmix,
+                entity_heads: 4,
+                entity_q: QFrom::SelfToken,
+                hypernet_embed: 64,
+                ..entity
             },
             other => return Err(format!("`{other}` is not a value-decomposition algo")),
         })
@@ -250,11 +309,18 @@ impl VdConfig {
         if !(0.0..1.0).contains(&self.dropout) {
             return Err(format!("dropout must be in [0, 1), got {}", self.dropout));
         }
-        if self.agent == AgentKind::Rnn && self.mixer == MixerKind::Transformer {
+        if self.agent != AgentKind::Agtrl && self.mixer == MixerKind::Transformer {
             return Err("the transformer mixer reads the AGTRL agent's embeddings; use it with agent = agtrl".into());
+        }
+        if self.mixer == MixerKind::Transfqmix && self.agent != AgentKind::Entity {
+            return Err("the TransfQMix mixer reads the entity agent's hidden states; use it with agent = entity".into());
         }
         for (name, v) in [
             ("rnn_hidden", self.rnn_hidden),
+            ("entity_hidden", self.entity_hidden),
+            ("entity_heads", self.entity_heads),
+            ("entity_layers", self.entity_layers),
+            ("entity_ffn", self.entity_ffn),
             ("buffer_episodes", self.buffer_episodes),
             ("batch_episodes", self.batch_episodes),
             ("n_envs", self.n_envs),
@@ -284,6 +350,9 @@ pub enum AgentKind {
     Agtrl,
     /// pymarl2's GRU agent ([`RnnAgent`]) on the flat observation ++ agent id.
     Rnn,
+    /// The recurrent entity transformer ([`EntityAgent`]) on the entity rows, no graph
+    /// mask (TransfQMix, UPDeT).
+    Entity,
 }
 
 /// The value-decomposition flags of `agtrl train` (each overrides one [`VdConfig`] field;
@@ -404,7 +473,7 @@ pub fn dry_run(cfg: &TrainConfig) -> anyhow::Result<Vec<cost::Cost>> {
         .collect()
 }
 
-/// `agtrl train --algo qmix|vdn|agtrl-vd|agtrl-qmix`: the same run folder, progress bar, metrics,
+/// `agtrl train --algo qmix|vdn|agtrl-vd|agtrl-qmix|qplex|transfqmix|updet`: the same run folder, progress bar, metrics,
 /// checkpoints, final model and greedy evaluation as PPO's `cli::train`, with the
 /// hyperparameters of `cfg.vd` (the agent and mixer `--algo` names win over `cfg.vd`'s).
 /// `max_updates` / `time_limit_min` stop early as for PPO.
@@ -420,6 +489,12 @@ pub fn cli_train(
     let want = VdConfig::for_algo(cfg.algo).map_err(anyhow::Error::msg)?;
     (vd.agent, vd.mixer) = (want.agent, want.mixer);
     vd.validate().map_err(anyhow::Error::msg)?;
+    if vd.agent == AgentKind::Entity && cfg.has(crate::config::Ablation::NoGraph) {
+        anyhow::bail!(
+            "--algo {} reads entity tokens; the w/o Graph ablation (one flat row) cannot apply",
+            cfg.algo
+        );
+    }
     if cfg.steps == 0 {
         anyhow::bail!("--steps must be > 0");
     }
