@@ -222,10 +222,14 @@ impl VdConfig {
             hypernet_embed: 64,
             ..base.clone()
         };
+        // The entity transformer's step costs ~10x the GRU agent's (its FFN over R + 1
+        // tokens at every step): one gradient step per 24 episodes, as for agtrl-vd.
         let entity = VdConfig {
             agent: AgentKind::Entity,
             dropout: 0.0,
             global_grad_clip: true,
+            n_envs: 24,
+            episodes_per_update: 24,
             ..base.clone()
         };
         Ok(match algo {

@@ -30,12 +30,12 @@
 //! (JaxMARL's block adds `x + dropout(x)` after each norm, which at dropout 0 doubles `x`).
 
 use burn::module::Module;
-use burn::tensor::activation::{elu, relu};
-use burn::tensor::{Bool, Device, Tensor, TensorData};
+use burn::tensor::activation::{elu, relu, softmax};
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::mixer::Src;
-use crate::model::{BuildError, Dense, EncoderLayer, Masks, NamedTensor, push_dense, push_norm};
+use crate::model::{BuildError, Dense, EncoderLayer, NamedTensor, push_dense, push_norm};
 
 /// Metadata key of an entity agent's config in `model.safetensors`.
 pub const ENTITY_CONFIG_KEY: &str = "agtrl_entity_agent";
@@ -154,11 +154,43 @@ fn block_macs(layers: usize, t: usize, h: usize, f: usize) -> usize {
     layers * (t * h * 3 * h + 2 * t * t * h + t * h * h + 2 * t * h * f)
 }
 
-/// Full attention (no mask) over `t` tokens for a batch of `m`.
-fn full_masks(m: usize, t: usize, heads: usize, device: &Device) -> Masks {
-    let allow =
-        Tensor::<3, Bool>::from_data(TensorData::new(vec![true; m * t * t], [m, t, t]), device);
-    Masks::new(allow, heads, 0)
+/// One post-norm block (PyTorch's `TransformerEncoderLayer`, as
+/// [`EncoderLayer::forward`] computes it) with full attention — every token attends to every
+/// token, so no mask is built — returning only the first `out_rows` tokens: queries, the
+/// attention output, the FFN and the norms run for those rows alone (the last block needs
+/// only the tokens read after it).
+///
+/// # Shapes
+/// - x: `[B, T, H]` → `[B, out_rows, H]`
+fn block(layer: &EncoderLayer, x: Tensor<3>, heads: usize, out_rows: usize) -> Tensor<3> {
+    let [b, t, h] = x.dims();
+    let k = out_rows.min(t);
+    let dh = h / heads;
+    let (Some(in_proj), Some(out_proj)) = (&layer.in_proj, &layer.out_proj) else {
+        unreachable!("entity blocks are built with attention projections")
+    };
+    let x0 = if k == t {
+        x.clone()
+    } else {
+        x.clone().narrow(1, 0, k)
+    };
+    let qkv = in_proj.forward(x); // [B, T, 3H]
+    let split = |z: Tensor<3>, rows: usize| -> Tensor<4> {
+        z.reshape([b, rows, heads, dh]).swap_dims(1, 2)
+    };
+    let q = split(qkv.clone().narrow(1, 0, k).narrow(2, 0, h), k); // [B, heads, k, dh]
+    let keys = split(qkv.clone().narrow(2, h, h), t);
+    let v = split(qkv.narrow(2, 2 * h, h), t);
+    let scores = q.matmul(keys.swap_dims(2, 3)) / (dh as f64).sqrt(); // [B, heads, k, T]
+    let ctx = softmax(scores, 3)
+        .matmul(v)
+        .swap_dims(1, 2)
+        .reshape([b, k, h]);
+    let x = layer.norm1.forward(x0 + out_proj.forward(ctx));
+    let ff = layer
+        .linear2
+        .forward(relu(layer.linear1.forward(x.clone())));
+    layer.norm2.forward(x + ff)
 }
 
 impl EntityConfig {
@@ -269,13 +301,22 @@ impl EntityAgent {
         self.hidden
     }
 
-    fn step_masked(&self, x: Tensor<3>, h: Tensor<2>, masks: &Masks) -> (Tensor<2>, Tensor<2>) {
-        let [m, _, _] = x.dims();
+    /// One step for `M` agents.
+    ///
+    /// # Shapes
+    /// - x: `[M, R, D]` entity rows, h: `[M, H]` → (Q `[M, A]`, h' `[M, H]`)
+    pub fn step(&self, x: Tensor<3>, h: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let [m, r, _] = x.dims();
         let hd = self.hidden;
         let emb = self.embed.forward(x); // [M, R, H]
         let mut z = Tensor::cat(vec![h.reshape([m, 1, hd]), emb], 1); // [M, R+1, H]
-        for layer in &self.layers {
-            z = layer.forward(z, masks, self.heads);
+        // After the last block only the hidden token (and, for UPDeT, the self token) is
+        // read.
+        let last = self.layers.len().saturating_sub(1);
+        let keep = if self.self_token { 2 } else { 1 };
+        for (l, layer) in self.layers.iter().enumerate() {
+            let rows = if l == last { keep } else { r + 1 };
+            z = block(layer, z, self.heads, rows);
         }
         let h_new: Tensor<2> = z.clone().narrow(1, 0, 1).reshape([m, hd]);
         let q_in = if self.self_token {
@@ -284,16 +325,6 @@ impl EntityAgent {
             h_new.clone()
         };
         (self.head.forward(q_in), h_new)
-    }
-
-    /// One step for `M` agents.
-    ///
-    /// # Shapes
-    /// - x: `[M, R, D]` entity rows, h: `[M, H]` → (Q `[M, A]`, h' `[M, H]`)
-    pub fn step(&self, x: Tensor<3>, h: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let [m, r, _] = x.dims();
-        let masks = full_masks(m, r + 1, self.heads, &x.device());
-        self.step_masked(x, h, &masks)
     }
 
     /// Whole episodes from a zero hidden state.
@@ -305,12 +336,11 @@ impl EntityAgent {
         let [b, t, n, r, d] = x.dims();
         let hd = self.hidden;
         let device = x.device();
-        let masks = full_masks(b * n, r + 1, self.heads, &device);
         let mut h = Tensor::<2>::zeros([b * n, hd], &device);
         let (mut qs, mut hs) = (Vec::with_capacity(t), Vec::with_capacity(t));
         for k in 0..t {
             let xk: Tensor<3> = x.clone().narrow(1, k, 1).reshape([b * n, r, d]);
-            let (q, h2) = self.step_masked(xk, h, &masks);
+            let (q, h2) = self.step(xk, h);
             let a = q.dims()[1];
             qs.push(q.reshape([b, 1, n, a]));
             hs.push(h2.clone().reshape([b, 1, n, hd]));
@@ -399,18 +429,21 @@ impl TransfMixer {
         let q = q.reshape([b, t, n]);
         let h = h.reshape([b, t, n, hd]);
         let emb = self.state_embed.forward(entities.reshape([b, t, k, d])); // [B, T, K, H]
-        let masks = full_masks(b, 1 + k + n, self.heads, &device);
+        let last = self.layers.len().saturating_sub(1);
         let mut carry = Tensor::<3>::zeros([b, 1, hd], &device);
         let mut out = Vec::with_capacity(t);
         for s in 0..t {
             let es: Tensor<3> = emb.clone().narrow(1, s, 1).reshape([b, k, hd]);
             let hs: Tensor<3> = h.clone().narrow(1, s, 1).reshape([b, n, hd]);
-            let mut z = Tensor::cat(vec![carry, es, hs], 1); // [B, 1+K+N, H]
-            for layer in &self.layers {
-                z = layer.forward(z, &masks, self.heads);
+            // Token order [h_mix, agents, entities] (attention has no positions, so the
+            // order changes nothing): after the last block only the first 1 + N are read.
+            let mut z = Tensor::cat(vec![carry, hs, es], 1); // [B, 1+N+K, H]
+            for (l, layer) in self.layers.iter().enumerate() {
+                let rows = if l == last { 1 + n } else { 1 + n + k };
+                z = block(layer, z, self.heads, rows);
             }
             let main = z.clone().narrow(1, 0, 1); // [B, 1, H]
-            let w1 = z.narrow(1, 1 + k, n).abs(); // [B, N, H]
+            let w1 = z.narrow(1, 1, n).abs(); // [B, N, H]
             let w2 = main.clone().abs().reshape([b, hd, 1]);
             let b2: Tensor<3> = self.b2.forward(relu(main.clone())); // [B, 1, 1]
             let qs: Tensor<3> = q.clone().narrow(1, s, 1); // [B, 1, N]
