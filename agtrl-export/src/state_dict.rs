@@ -11,6 +11,10 @@ use agtrl_core::format::{TensorKey, expected_tensors};
 /// recurrent agent of `--algo qmix` / `vdn` (refused with [`ImportError::RecurrentAgent`]).
 pub const RNN_AGENT_KEY: &str = "agtrl_rnn_agent";
 
+/// The metadata key agtrl-train writes for the host-only entity transformer agent of
+/// `--algo transfqmix` / `updet` (refused with [`ImportError::EntityAgent`]).
+pub const ENTITY_AGENT_KEY: &str = "agtrl_entity_agent";
+
 /// The metadata key holding the model config JSON.
 pub const CONFIG_KEY: &str = "agtrl_config";
 
@@ -59,6 +63,12 @@ pub enum ImportError {
         "this model is the recurrent (GRU) agent of a qmix/vdn run (metadata \"agtrl_rnn_agent\"); it runs on the host only — agtrl-export exports the AGTRL network (ppo, agtrl-vd, agtrl-qmix runs)"
     )]
     RecurrentAgent,
+    /// The file holds the recurrent entity transformer of `agtrl train --algo transfqmix` /
+    /// `updet` (metadata key `agtrl_entity_agent`), which runs on the host only.
+    #[error(
+        "this model is the recurrent entity-transformer agent of a transfqmix/updet run (metadata \"agtrl_entity_agent\"); it runs on the host only — agtrl-export exports the AGTRL network (ppo, agtrl-vd, agtrl-qmix runs)"
+    )]
+    EntityAgent,
     /// `agtrl_config` is not valid config JSON.
     #[error("invalid agtrl_config JSON: {0}")]
     BadConfigJson(String),
@@ -187,6 +197,9 @@ impl StateDict {
         if entries.is_some_and(|m| m.contains_key(RNN_AGENT_KEY)) {
             return Err(ImportError::RecurrentAgent);
         }
+        if entries.is_some_and(|m| m.contains_key(ENTITY_AGENT_KEY)) {
+            return Err(ImportError::EntityAgent);
+        }
         let json = entries
             .and_then(|m| m.get(CONFIG_KEY))
             .ok_or(ImportError::MissingConfig)?;
@@ -300,6 +313,9 @@ mod tests {
     fn recurrent_agent_is_refused_by_name() {
         let err = StateDict::from_safetensors(&file_with_metadata(RNN_AGENT_KEY)).unwrap_err();
         assert!(matches!(err, ImportError::RecurrentAgent), "{err}");
+        assert!(err.to_string().contains("host only"), "{err}");
+        let err = StateDict::from_safetensors(&file_with_metadata(ENTITY_AGENT_KEY)).unwrap_err();
+        assert!(matches!(err, ImportError::EntityAgent), "{err}");
         assert!(err.to_string().contains("host only"), "{err}");
         // A file with neither key is the generic missing-config error.
         let err = StateDict::from_safetensors(&file_with_metadata("other")).unwrap_err();

@@ -258,6 +258,19 @@ fn dry_run_prints_every_learner() {
     assert_eq!(cols[1], "26693", "{qmix}");
     // FLOPs per agent step: 2 · (21·64 + 2·3·64·64 + 64·5) = 2 · 26 240.
     assert_eq!(cols[2], "52480", "{qmix}");
+    // transfqmix's entity agent on Spread (rows R = 6 of D = 7 features, width 32, FFN 128,
+    // 2 blocks, 5 actions): embed 7·32+32 = 256; per block in_proj 3·32·32+96 = 3 168,
+    // out_proj 1 056, linear1 128·32+128 = 4 224, linear2 32·128+32 = 4 128, norms 128 →
+    // 12 704, two blocks 25 408; head 32·5+5 = 165 → 25 829 parameters. Multiply-adds per
+    // step over t = 7 tokens: embed 6·7·32 = 1 344; a full block t·(2·32·32 + 32·32 + 32·32
+    // + 2·32·128) + 2·t²·32 = 89 152; the last block (token 0 only) 7·2·32·32 + 32·32 +
+    // 2·7·32 + 32·32 + 2·32·128 = 25 024; head 160 → 115 680, i.e. 231 360 FLOPs.
+    let tq = out
+        .lines()
+        .find(|l| l.starts_with("transfqmix "))
+        .expect("transfqmix row");
+    let cols: Vec<&str> = tq.split_whitespace().collect();
+    assert_eq!((cols[1], cols[2]), ("25829", "231360"), "{tq}");
     // No run folder is needed or written.
     let bad = agtrl(
         &["train", "--env", "spread", "--algo", "dqn", "--dry-run"],

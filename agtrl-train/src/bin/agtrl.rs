@@ -151,8 +151,8 @@ struct TrainArgs {
     /// Environment: spread, tag or smac:<scenario>.
     #[arg(long)]
     env: String,
-    /// Learner: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases vd, vd:transformer = agtrl-vd;
-    /// vd:qmix = agtrl-qmix).
+    /// Learner: ppo, qmix, vdn, agtrl-vd, agtrl-qmix, qplex, transfqmix, updet (aliases vd,
+    /// vd:transformer = agtrl-vd; vd:qmix = agtrl-qmix).
     #[arg(long, default_value = "ppo", value_parser = agtrl_train::config::Algo::parse)]
     algo: agtrl_train::config::Algo,
     /// Ablations (repeatable): no-graph, no-transformer, no-ag-in, no-is-ag, no-dynamic, no-adaptive.
@@ -431,7 +431,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 a.vd.apply(&mut cfg.vd, a.lr, a.gamma, a.n_envs, a.head_gain);
             } else if a.vd.any() {
                 anyhow::bail!(
-                    "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need a value-decomposition --algo (qmix, vdn, agtrl-vd, agtrl-qmix)"
+                    "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need a value-decomposition --algo (qmix, vdn, agtrl-vd, agtrl-qmix, qplex, transfqmix, updet)"
                 );
             }
             cfg.view.radius = a.radius;

@@ -149,9 +149,14 @@ fn push_blocks(out: &mut Vec<NamedTensor>, scope: &str, layers: &[EncoderLayer])
     }
 }
 
-/// Multiply-adds of `layers` blocks over `t` tokens of width `h`, FFN `f`.
-fn block_macs(layers: usize, t: usize, h: usize, f: usize) -> usize {
-    layers * (t * h * 3 * h + 2 * t * t * h + t * h * h + 2 * t * h * f)
+/// Multiply-adds of `layers` blocks over `t` tokens of width `h`, FFN `f`, the last block
+/// computing its first `last_rows` tokens only (as [`block`] runs them): keys and values
+/// for every token, queries, scores, context, output projection and FFN for the output rows.
+fn block_macs(layers: usize, t: usize, h: usize, f: usize, last_rows: usize) -> usize {
+    let one = |k: usize| t * h * 2 * h + k * h * h + 2 * k * t * h + k * h * h + 2 * k * h * f;
+    (0..layers)
+        .map(|l| one(if l + 1 == layers { last_rows.min(t) } else { t }))
+        .sum()
 }
 
 /// One post-norm block (PyTorch's `TransformerEncoderLayer`, as
@@ -241,7 +246,13 @@ impl EntityConfig {
     /// Multiply-adds of one agent's step over `rows` entity rows.
     pub fn macs(&self, rows: usize) -> usize {
         let h = self.hidden;
-        rows * self.feat * h + block_macs(self.layers, rows + 1, h, self.ffn) + h * self.n_actions
+        let keep = match self.q_from {
+            QFrom::Hidden => 1,
+            QFrom::SelfToken => 2,
+        };
+        rows * self.feat * h
+            + block_macs(self.layers, rows + 1, h, self.ffn, keep)
+            + h * self.n_actions
     }
 }
 
@@ -368,7 +379,7 @@ pub fn mixer_names(d: usize, h: usize, layers: usize, f: usize) -> Vec<(String, 
 
 /// Multiply-adds of one mixer step (one `Q_tot`) over `k` state entities and `n` agents.
 pub fn mixer_macs(d: usize, h: usize, layers: usize, f: usize, k: usize, n: usize) -> usize {
-    k * d * h + block_macs(layers, 1 + k + n, h, f) + h + n * h + h
+    k * d * h + block_macs(layers, 1 + k + n, h, f, 1 + n) + h + n * h + h
 }
 
 /// TransfQMix's recurrent transformer mixer.
