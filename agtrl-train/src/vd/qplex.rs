@@ -122,10 +122,11 @@ impl Qplex {
     pub fn to_tensors(&self, out: &mut Vec<NamedTensor>) {
         self.hyper_w_final.push(out, "hyper_w_final");
         self.v.push(out, "V");
-        for k in 0..KERNELS {
-            self.keys[k].push(out, &format!("si_weight.key_extractors.{k}"));
-            self.agents[k].push(out, &format!("si_weight.agents_extractors.{k}"));
-            self.actions[k].push(out, &format!("si_weight.action_extractors.{k}"));
+        let kernels = self.keys.iter().zip(&self.agents).zip(&self.actions);
+        for (k, ((key, ag), ac)) in kernels.enumerate() {
+            key.push(out, &format!("si_weight.key_extractors.{k}"));
+            ag.push(out, &format!("si_weight.agents_extractors.{k}"));
+            ac.push(out, &format!("si_weight.action_extractors.{k}"));
         }
     }
 
@@ -136,17 +137,18 @@ impl Qplex {
     pub fn lambda(&self, state: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
         let data = Tensor::cat(vec![state.clone(), actions], 1);
         let mut sum: Option<Tensor<2>> = None;
-        for k in 0..KERNELS {
-            let key = self.keys[k].forward(state.clone()).abs() + 1e-10; // [M, 1]
-            let ag = sigmoid(self.agents[k].forward(state.clone())); // [M, N]
-            let ac = sigmoid(self.actions[k].forward(data.clone())); // [M, N]
+        let kernels = self.keys.iter().zip(&self.agents).zip(&self.actions);
+        for ((key, ag), ac) in kernels {
+            let key = key.forward(state.clone()).abs() + 1e-10; // [M, 1]
+            let ag = sigmoid(ag.forward(state.clone())); // [M, N]
+            let ac = sigmoid(ac.forward(data.clone())); // [M, N]
             let w = ag * ac * key; // key broadcasts over agents
             sum = Some(match sum {
                 Some(s) => s + w,
                 None => w,
             });
         }
-        sum.expect("KERNELS > 0")
+        sum.expect("Qplex::load builds KERNELS > 0 kernels")
     }
 
     /// `Q_tot`.
