@@ -222,8 +222,8 @@ impl VdConfig {
             hypernet_embed: 64,
             ..base.clone()
         };
-        // The entity transformer's step costs ~10x the GRU agent's (its FFN over R + 1
-        // tokens at every step): one gradient step per 24 episodes, as for agtrl-vd.
+        // A gradient step of the entity transformers costs 5-12x the GRU agent's (their
+        // FFNs over every token at every step): one step per 24 episodes, as for agtrl-vd.
         let entity = VdConfig {
             agent: AgentKind::Entity,
             dropout: 0.0,
