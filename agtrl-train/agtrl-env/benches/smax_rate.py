@@ -2,7 +2,8 @@
 """JaxMARL SMAX throughput on CPU: env steps per second of HeuristicEnemySMAX.
 
 jit + vmap over --envs environments, uniformly random ally actions, auto-reset
-(`env.step`), after one warm-up call. Prints `env_steps_per_s=<float>`.
+(`env.step`), after two warm-up calls (the state `reset` returns has other weak types
+than the state `step` returns, so the second call compiles again). Prints `env_steps_per_s=<float>`.
 
     JAX_PLATFORMS=cpu python smax_rate.py --map 5m_vs_6m --envs 256 --seconds 5
 """
@@ -44,8 +45,9 @@ def main():
 
     key = jax.random.PRNGKey(0)
     _, state = jax.vmap(env.reset)(jax.random.split(key, a.envs))
-    key, state = run(key, state)
-    jax.block_until_ready(state)
+    for _ in range(2):
+        key, state = run(key, state)
+        jax.block_until_ready(state)
     calls, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < a.seconds:
         key, state = run(key, state)

@@ -498,7 +498,8 @@ fn render_md(s: &Summaries, rows: &[TableRow], st: &BTreeMap<String, Report>) ->
     out.push_str("\n## Figures\n\n");
     for env in envs(s) {
         out.push_str(&format!(
-            "- `curves-{env}.png`: learning curves (mean ± std over seeds of the logged return)\n"
+            "- `{}`: learning curves (mean ± std over seeds of the logged return)\n",
+            curves_file(&env)
         ));
     }
     for c in &s.conditions {
@@ -515,6 +516,12 @@ fn envs(s: &Summaries) -> Vec<String> {
     v.sort();
     v.dedup();
     v
+}
+
+/// The learning-curve file of an environment (`smac:5m_vs_6m` → `curves-smac-5m_vs_6m.png`:
+/// no `:` in file names, which some file systems refuse).
+pub fn curves_file(env: &str) -> String {
+    format!("curves-{}.png", env.replace(':', "-"))
 }
 
 /// The box plot file of a condition (`=` becomes `-`).
@@ -546,7 +553,7 @@ pub fn write(s: &Summaries, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
         put("stats.json", json(&st))?;
     }
     for env in envs(s) {
-        let p = dir.join(format!("curves-{env}.png"));
+        let p = dir.join(curves_file(&env));
         crate::figures::learning_curves(s, &env, &p).map_err(|message| ReportError::Figure {
             path: p.clone(),
             message,
