@@ -1,13 +1,14 @@
 //! Little-endian numbers read in place from bytes: the views a weight file's tensors are read
-//! through ([`LeF32`], [`I16s`], [`LeI64s`]) and the header's single fields ([`u16_at`],
+//! through ([`LeF32`], [`I16s`], [`LeI64s`], and the int8 kernels' weight and integer
+//! parameter views [`I8s`], [`LeI32s`]) and the header's single fields ([`u16_at`],
 //! [`u32_at`]).
 //!
 //! Every number in a weight file is little-endian and may sit at any alignment (a tensor is
 //! read where it lies, e.g. in flash), so nothing here casts bytes to wider types except
 //! [`LeF32::as_f32s`], which checks alignment first. A view is made once with `new`, which
 //! checks that the length is a whole number of elements; after that `len` is exact and a read
-//! can only miss past the end. (The int8 weight and int32 bias views the kernels read,
-//! `quant::I8s` and `quant::LeI32s`, live with those kernels in `quant::kernels`.)
+//! can only miss past the end. [`I8s`] and [`LeI32s`] are built directly over the bytes of a
+//! validated model (their reads return 0 past the end, which a validated model never reaches).
 //!
 //! ```
 //! use agtrl_core::le::{I16s, LeF32, u32_at};
@@ -160,6 +161,74 @@ impl LeI64s<'_> {
         {
             Some(b) => i64::from_le_bytes(b),
             None => 0,
+        }
+    }
+}
+
+/// A borrowed run of int8 values stored as raw bytes (two's complement).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct I8s<'a>(pub &'a [u8]);
+
+impl<'a> I8s<'a> {
+    /// Number of values.
+    #[inline]
+    pub fn len(self) -> usize {
+        self.0.len()
+    }
+    /// `true` when empty.
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0.is_empty()
+    }
+    /// Value `i`, or `0` past the end (never reached on a validated model).
+    #[inline]
+    pub fn get(self, i: usize) -> i8 {
+        self.0.get(i).map_or(0, |b| *b as i8)
+    }
+    /// Values `start..start + len` as raw bytes (empty when out of range).
+    #[inline]
+    pub fn window(self, start: usize, len: usize) -> &'a [u8] {
+        start
+            .checked_add(len)
+            .and_then(|end| self.0.get(start..end))
+            .unwrap_or(&[])
+    }
+}
+
+/// A borrowed run of little-endian `i32` values stored as raw bytes (any alignment).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LeI32s<'a>(pub &'a [u8]);
+
+impl<'a> LeI32s<'a> {
+    /// Number of values.
+    #[inline]
+    pub fn len(self) -> usize {
+        self.0.len() / 4
+    }
+    /// `true` when empty.
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0.len() < 4
+    }
+    /// The values as a native `&[i32]`, zero-copy, when the bytes are 4-byte aligned on a
+    /// little-endian target (a validated model's tensors are 16-byte aligned within the file);
+    /// `None` otherwise.
+    #[inline]
+    pub fn as_i32s(self) -> Option<&'a [i32]> {
+        if cfg!(target_endian = "little") {
+            bytemuck::try_cast_slice(self.0).ok()
+        } else {
+            None
+        }
+    }
+
+    /// Value `i`, or `0` past the end (never reached on a validated model).
+    #[inline]
+    pub fn get(self, i: usize) -> i32 {
+        let at = i.wrapping_mul(4);
+        match at.checked_add(4).and_then(|end| self.0.get(at..end)) {
+            Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
+            _ => 0,
         }
     }
 }

@@ -2,7 +2,7 @@
 //! int32 accumulation, requantization with an integer multiplier and shift.
 //!
 //! Weights and the per-channel integer parameters are read straight from the model bytes
-//! ([`I8s`], [`LeI32s`]): no alignment is required of the buffer and nothing is copied, so a
+//! ([`I8s`], [`LeI32s`], views of [`crate::le`]): no alignment is required of the buffer and nothing is copied, so a
 //! model can stay in flash.
 //!
 //! # How the MACs run
@@ -22,74 +22,7 @@ use core::ops::Range;
 use super::dsp::{Clamp16, dot_row1_layer, dot_rows4_layer, dot_rows8_layer, requant_store_i16};
 use super::dsp::{pack_hi, pack_lo, smlad, smlald, sxtb16, sxtb16_ror8};
 use super::fixed::multiply_by_quantized_multiplier;
-
-/// A borrowed run of int8 values stored as raw bytes (two's complement).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct I8s<'a>(pub &'a [u8]);
-
-impl<'a> I8s<'a> {
-    /// Number of values.
-    #[inline]
-    pub fn len(self) -> usize {
-        self.0.len()
-    }
-    /// `true` when empty.
-    #[inline]
-    pub fn is_empty(self) -> bool {
-        self.0.is_empty()
-    }
-    /// Value `i`, or `0` past the end (never reached on a validated model).
-    #[inline]
-    pub fn get(self, i: usize) -> i8 {
-        self.0.get(i).map_or(0, |b| *b as i8)
-    }
-    /// Values `start..start + len` as raw bytes (empty when out of range).
-    #[inline]
-    pub fn window(self, start: usize, len: usize) -> &'a [u8] {
-        start
-            .checked_add(len)
-            .and_then(|end| self.0.get(start..end))
-            .unwrap_or(&[])
-    }
-}
-
-/// A borrowed run of little-endian `i32` values stored as raw bytes (any alignment).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct LeI32s<'a>(pub &'a [u8]);
-
-impl<'a> LeI32s<'a> {
-    /// Number of values.
-    #[inline]
-    pub fn len(self) -> usize {
-        self.0.len() / 4
-    }
-    /// `true` when empty.
-    #[inline]
-    pub fn is_empty(self) -> bool {
-        self.0.len() < 4
-    }
-    /// The values as a native `&[i32]`, zero-copy, when the bytes are 4-byte aligned on a
-    /// little-endian target (a validated model's tensors are 16-byte aligned within the file);
-    /// `None` otherwise.
-    #[inline]
-    pub fn as_i32s(self) -> Option<&'a [i32]> {
-        if cfg!(target_endian = "little") {
-            bytemuck::try_cast_slice(self.0).ok()
-        } else {
-            None
-        }
-    }
-
-    /// Value `i`, or `0` past the end (never reached on a validated model).
-    #[inline]
-    pub fn get(self, i: usize) -> i32 {
-        let at = i.wrapping_mul(4);
-        match at.checked_add(4).and_then(|end| self.0.get(at..end)) {
-            Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
-            _ => 0,
-        }
-    }
-}
+pub use crate::le::{I8s, LeI32s};
 
 /// One quantized linear layer `y = W x + b` (PyTorch `nn.Linear` layout: `W` is
 /// `[out_features, in_features]`, row-major).
