@@ -39,6 +39,7 @@ pub mod smac;
 pub mod smax;
 pub mod trace;
 pub mod vec_env;
+mod view_graph;
 
 pub use env::{
     EntityStats, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepOutcome, StepStatus,

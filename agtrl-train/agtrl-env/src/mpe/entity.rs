@@ -35,11 +35,11 @@
 //! The self row carries the absolute position (its relative position would always be 0;
 //! the flat mpe2 observation carries it too, and tag's prey pay for leaving |x| < 0.9).
 
-use agtrl_core::graph::{CommGraph, GraphConfig, GraphMode, heading_from_velocity};
+use agtrl_core::graph::{CommGraph, GraphConfig, heading_from_velocity};
 use agtrl_core::obs::{FLAG_COLUMNS, ObsBuilder, RoleFlags};
-use agtrl_core::rng::Rng;
 
 use crate::env::check_len;
+use crate::view_graph::{build_graph, dropout_rng, view_error};
 use crate::{EntityStats, EnvError};
 
 use super::{MpeEnv, Scenario};
@@ -65,18 +65,8 @@ pub struct EntityState {
     built_for: Option<usize>,
 }
 
-fn view_error(e: impl std::fmt::Display) -> EnvError {
-    EnvError::EntityView(e.to_string())
-}
-
-/// The dropout stream of step `t` of the episode with seed `seed`.
-fn dropout_rng(seed: u64, t: usize) -> Rng {
-    let mut h = Rng::new(seed ^ 0x4752_4150_485f_4452);
-    let base = h.next_u64();
-    let mut r = Rng::new(base ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    r.next_u64();
-    r
-}
+/// The salt of the MPE environments' dropout streams ([`dropout_rng`]).
+const DROPOUT_SALT: u64 = 0x4752_4150_485f_4452;
 
 impl EntityState {
     pub(crate) fn new(_n: usize) -> Result<Self, EnvError> {
@@ -105,15 +95,7 @@ pub(crate) fn ensure_graph(env: &mut MpeEnv) -> Result<(), EnvError> {
         return Ok(());
     }
     let view = env.view;
-    let cfg = GraphConfig::new(view.radius)
-        .with_fov(view.fov_deg)
-        .with_mode(if view.static_graph {
-            GraphMode::Static
-        } else {
-            GraphMode::Dynamic
-        });
     let st = &mut env.entity;
-    st.graph.set_config(cfg).map_err(view_error)?;
     let team = &env.world.entities[..env.n_ctrl];
     st.pos.clear();
     st.headings.clear();
@@ -124,16 +106,8 @@ pub(crate) fn ensure_graph(env: &mut MpeEnv) -> Result<(), EnvError> {
             0.0,
         ));
     }
-    st.graph.build(&st.pos, &st.headings).map_err(view_error)?;
-    let mut rng = dropout_rng(env.seed, t);
-    if view.dropout > 0.0 {
-        st.graph
-            .drop_with_probability(view.dropout, &mut rng)
-            .map_err(view_error)?;
-    }
-    if let Some(k) = view.drop_edges {
-        st.graph.drop_exactly(k, &mut rng);
-    }
+    let rng = dropout_rng(DROPOUT_SALT, env.seed, t as u64);
+    build_graph(&mut st.graph, &view, &st.pos, &st.headings, rng)?;
     st.built_for = Some(t);
     Ok(())
 }

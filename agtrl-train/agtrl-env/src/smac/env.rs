@@ -31,7 +31,7 @@
 //! **Handicap** (agtrl's addition, for training curricula only): with
 //! [`MultiAgentEnv::set_handicap`] the enemies start with that fraction of their health.
 
-use agtrl_core::graph::{CommGraph, GraphConfig, GraphMode, heading_from_velocity};
+use agtrl_core::graph::{CommGraph, GraphConfig, heading_from_velocity};
 use agtrl_core::obs::{FLAG_COLUMNS, MAX_ROWS, ObsBuilder, RoleFlags};
 use agtrl_core::rng::Rng;
 
@@ -40,6 +40,7 @@ use crate::env::{check_actions, check_handicap, check_len};
 use crate::smax::heuristic::{Heuristic, HeuristicState, nth_set_bit};
 use crate::smax::maps::SmaxMap;
 use crate::smax::{Outcome, Smax, SmaxConfig, UnitType};
+use crate::view_graph::{build_graph, dropout_rng, view_error};
 use crate::{
     EntityStats, EnvError, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepStatus,
 };
@@ -53,9 +54,8 @@ pub const MAX_ENEMY_IDS: usize = 32;
 
 type Graph = CommGraph<MAX_AGENTS, { MAX_AGENTS - 1 }>;
 
-fn view_error(e: impl std::fmt::Display) -> EnvError {
-    EnvError::EntityView(e.to_string())
-}
+/// The salt of the SMAC environments' dropout streams ([`dropout_rng`]).
+const DROPOUT_SALT: u64 = 0x534d_4143_5f44_524f;
 
 /// A SMAX battle as a [`MultiAgentEnv`] (module docs).
 #[derive(Debug, Clone)]
@@ -214,29 +214,12 @@ impl SmacEnv {
         self.enemy_ids
     }
 
-    fn dropout_rng(&self) -> Rng {
-        let mut h = Rng::new(self.seed ^ 0x534d_4143_5f44_524f);
-        let base = h.next_u64();
-        let t = self.world.state().step as u64;
-        let mut r = Rng::new(base ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        r.next_u64();
-        r
-    }
-
     fn ensure_graph(&mut self) -> Result<(), EnvError> {
         let t = self.world.state().step as usize;
         if self.graph_step == Some(t) {
             return Ok(());
         }
         let view = self.view;
-        let cfg = GraphConfig::new(view.radius)
-            .with_fov(view.fov_deg)
-            .with_mode(if view.static_graph {
-                GraphMode::Static
-            } else {
-                GraphMode::Dynamic
-            });
-        self.graph.set_config(cfg).map_err(view_error)?;
         self.pos.clear();
         let c = self.world.config();
         let far = 4.0 * (c.map_width + c.map_height) + 2.0 * view.radius;
@@ -249,18 +232,8 @@ impl SmacEnv {
                 self.pos.push([-far * (i as f32 + 1.0), -far]);
             }
         }
-        self.graph
-            .build(&self.pos, &self.headings)
-            .map_err(view_error)?;
-        let mut rng = self.dropout_rng();
-        if view.dropout > 0.0 {
-            self.graph
-                .drop_with_probability(view.dropout, &mut rng)
-                .map_err(view_error)?;
-        }
-        if let Some(k) = view.drop_edges {
-            self.graph.drop_exactly(k, &mut rng);
-        }
+        let rng = dropout_rng(DROPOUT_SALT, self.seed, t as u64);
+        build_graph(&mut self.graph, &view, &self.pos, &self.headings, rng)?;
         self.graph_step = Some(t);
         Ok(())
     }
