@@ -142,6 +142,41 @@ pub struct Checkpoint {
     pub state: String,
 }
 
+impl Checkpoint {
+    /// Packs a learner's resumable state: its tensors, the optimiser's state and the trainer
+    /// state as JSON (the one packing every learner's [`Learner::checkpoint`] uses).
+    pub fn pack(
+        tensors: Vec<NamedTensor>,
+        optim: &ModuleOptimizer,
+        state: &impl Serialize,
+    ) -> Result<Self, TrainError> {
+        let optimizer = optim
+            .into_bytes()
+            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?
+            .to_vec();
+        let state =
+            serde_json::to_string(state).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        Ok(Checkpoint {
+            tensors,
+            optimizer,
+            state,
+        })
+    }
+
+    /// The trainer state [`Self::pack`] stored.
+    pub fn trainer_state<T: serde::de::DeserializeOwned>(&self) -> Result<T, TrainError> {
+        serde_json::from_str(&self.state)
+            .map_err(|e| TrainError::Checkpoint(format!("trainer state: {e}")))
+    }
+
+    /// `optim`, freshly made with the run's settings, with the stored optimiser state.
+    pub fn restore_optimizer(&self, optim: ModuleOptimizer) -> Result<ModuleOptimizer, TrainError> {
+        optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(self.optimizer.clone()))
+            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))
+    }
+}
+
 /// Running mean/variance (exact, f64) for value normalisation.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct RunningStats {
@@ -299,8 +334,7 @@ impl Ppo {
         ckpt: &Checkpoint,
     ) -> Result<Self, TrainError> {
         let device = train_device();
-        let state: PpoState = serde_json::from_str(&ckpt.state)
-            .map_err(|e| TrainError::Checkpoint(format!("trainer state: {e}")))?;
+        let state: PpoState = ckpt.trainer_state()?;
         if state.episodes.len() != envs.len() {
             return Err(TrainError::Checkpoint(format!(
                 "checkpoint has {} environment copies, config has {}",
@@ -310,9 +344,7 @@ impl Ppo {
         }
         let model = build_model(&policy_cfg, &cfg, envs.dims, &ckpt.tensors, &device)?;
         envs.set_critic_time(cfg.truncation == Truncation::Terminal);
-        let optim = make_optim(&cfg)
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(ckpt.optimizer.clone()))
-            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?;
+        let optim = ckpt.restore_optimizer(make_optim(&cfg))?;
         for i in 0..envs.len() {
             envs.reset(i, reset_seed(seed, i, state.episodes[i].saturating_sub(1)));
         }
@@ -940,18 +972,7 @@ impl Learner for Ppo {
         let model = self.model();
         let mut tensors = model.policy.to_tensors(&self.policy_cfg);
         tensors.extend(model.critic.to_tensors());
-        let optimizer = self
-            .optim
-            .into_bytes()
-            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?
-            .to_vec();
-        let state = serde_json::to_string(&self.state)
-            .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
-        Ok(Checkpoint {
-            tensors,
-            optimizer,
-            state,
-        })
+        Checkpoint::pack(tensors, &self.optim, &self.state)
     }
 
     fn calibration(&self) -> &[CalibRecord] {

@@ -479,8 +479,7 @@ impl Vd {
     ) -> Result<Self, TrainError> {
         let (_, mixer_cfg) = Self::shapes(&cfg, &policy_cfg, &envs)?;
         let device = train_device();
-        let saved: Saved = serde_json::from_str(&ckpt.state)
-            .map_err(|e| TrainError::Checkpoint(format!("trainer state: {e}")))?;
+        let saved: Saved = ckpt.trainer_state()?;
         let state = saved.state;
         if state.episodes.len() != envs.len() {
             return Err(TrainError::Checkpoint(format!(
@@ -511,9 +510,7 @@ impl Vd {
             &target_t,
             &device.clone().inner(),
         )?;
-        let optim = make_optim(&cfg)
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(ckpt.optimizer.clone()))
-            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?;
+        let optim = ckpt.restore_optimizer(make_optim(&cfg))?;
         let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
         let n = vd.shape.agents;
         let bad = |what: &str| TrainError::Checkpoint(format!("replay record: {what}"));
@@ -1112,11 +1109,6 @@ impl Learner for Vd {
             t.name = format!("{TARGET}{}", t.name);
             t
         }));
-        let optimizer = self
-            .optim
-            .into_bytes()
-            .map_err(|e| TrainError::Checkpoint(format!("optimizer state: {e:?}")))?
-            .to_vec();
         let saved = Saved {
             state: self.state.clone(),
             replay: ReplayLog {
@@ -1126,13 +1118,7 @@ impl Learner for Vd {
             },
             calib: self.calib.clone(),
         };
-        let state =
-            serde_json::to_string(&saved).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
-        Ok(Checkpoint {
-            tensors,
-            optimizer,
-            state,
-        })
+        Checkpoint::pack(tensors, &self.optim, &saved)
     }
 
     fn calibration(&self) -> &[(Vec<Vec<f32>>, Vec<Vec<bool>>)] {
