@@ -23,11 +23,11 @@ fn trainer_and_exported_f32_model_play_the_same_episodes() {
     let mut cfg = TrainConfig::new("spread", 400, 42);
     cfg.ppo.n_envs = 4;
     cfg.final_eval_episodes = 0;
-    agtrl_train::cli::train(&cfg, &run, false, false, None, None).expect("train");
+    agtrl_train::run::train(&cfg, &run, false, false, None, None).expect("train");
 
     let (episodes, seed) = (12usize, 77u64);
     let json = run.join("eval-protocol.json");
-    agtrl_train::cli::eval(
+    agtrl_train::run::eval(
         &run,
         episodes,
         &EvalOverrides::default(),

@@ -29,6 +29,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Ablation, TrainConfig};
+pub use crate::config::{BcConfig, TEACHERS};
 use crate::data::{Dims, obs_tensors, to_vec};
 use crate::inference::{EvalOverrides, env_options, view_for};
 use crate::model::{Policy, PolicyConfig, SplitMix};
@@ -36,86 +37,6 @@ use crate::training::{Learner, Ppo, TrainError, reset_seed};
 
 /// The warm start's report in the run folder.
 pub const REPORT_FILE: &str = "warm_start.json";
-
-/// The teachers and the environments they teach.
-pub const TEACHERS: [(&str, &str); 2] = [("chase", "tag"), ("heuristic", "smac:<scenario>")];
-
-/// Behaviour-cloning settings (`config.json` → `"warm_start"`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BcConfig {
-    /// Teacher: `chase` (Predator-Prey's chase-nearest) or `heuristic` (SMAC: SMAX's
-    /// heuristic as our side).
-    pub teacher: String,
-    /// Demonstration episodes (10 % of them are held out for the agreement check).
-    pub episodes: usize,
-    /// Passes over the training demonstrations.
-    pub epochs: usize,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Minibatch size (samples).
-    pub minibatch: usize,
-    /// Probability that a demonstration step executes a random action instead of the
-    /// teacher's (the label stays the teacher's).
-    pub noise: f64,
-}
-
-impl Default for BcConfig {
-    fn default() -> Self {
-        BcConfig {
-            teacher: "chase".into(),
-            episodes: 400,
-            epochs: 8,
-            lr: 1e-3,
-            minibatch: 256,
-            noise: 0.2,
-        }
-    }
-}
-
-impl BcConfig {
-    /// Checks the settings; the message names the flag.
-    pub fn validate(&self) -> Result<(), String> {
-        if !TEACHERS.iter().any(|(t, _)| *t == self.teacher) {
-            return Err(format!(
-                "unknown --warm-start teacher `{}`; valid: chase, heuristic",
-                self.teacher
-            ));
-        }
-        if self.episodes < 2 || self.epochs == 0 || self.minibatch == 0 {
-            return Err("--bc-episodes must be >= 2, --bc-epochs and the minibatch > 0".into());
-        }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err(format!(
-                "--bc-lr must be positive and finite, got {}",
-                self.lr
-            ));
-        }
-        if !(self.noise.is_finite() && (0.0..=1.0).contains(&self.noise)) {
-            return Err(format!("--bc-noise must be in [0, 1], got {}", self.noise));
-        }
-        Ok(())
-    }
-
-    /// Checks that the teacher teaches `env`; the message names both.
-    pub fn check_env(&self, env: &str) -> Result<(), String> {
-        let ok = match self.teacher.as_str() {
-            "chase" => env == "tag",
-            _ => env.starts_with("smac:"),
-        };
-        if ok {
-            Ok(())
-        } else {
-            let want = TEACHERS
-                .iter()
-                .find(|(t, _)| *t == self.teacher)
-                .map_or("?", |(_, e)| e);
-            Err(format!(
-                "--warm-start {} needs --env {want}, not {env}",
-                self.teacher
-            ))
-        }
-    }
-}
 
 /// Recorded observations with the teacher's actions.
 #[derive(Clone, Debug, Default)]

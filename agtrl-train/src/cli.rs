@@ -1,394 +1,636 @@
-//! The `agtrl` commands as library functions (the binary only parses flags).
+//! The `agtrl` command line: its flags (clap), how they become a
+//! [`TrainConfig`](crate::config::TrainConfig) (one `overrides!` declaration per config
+//! struct: a flag is declared and applied in one line), and the dispatch to the commands in
+//! [`crate::run`] (`train`, `eval`), [`crate::compare`], [`crate::summary`],
+//! [`crate::study`] and [`crate::backend`]. The `agtrl` binary calls [`main`].
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
-use anyhow::{Context, bail};
-use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
+use anyhow::bail;
+use clap::{Args, Parser, Subcommand};
 
-use crate::config::TrainConfig;
-use crate::inference::{
-    Actor, EpisodeSeeds, EvalMetrics, EvalOverrides, build_envs, evaluate_actor, load_run_policy,
-};
-use crate::model::Policy;
+use crate::bc::BcConfig;
+use crate::config::{Ablation, Algo, Handicap, PpoConfig, TrainConfig, Truncation, ViewConfig};
 use crate::run::{self, files};
-use crate::store::write_atomic;
-use crate::training::{Learner, Ppo};
+use crate::vd::VdConfig;
 
-fn check_config(cfg: &TrainConfig) -> anyhow::Result<()> {
-    if cfg.steps == 0 {
-        bail!("--steps must be > 0");
-    }
-    if cfg.has(crate::config::Ablation::NoGraph) && cfg.view.dropout > 0.0 {
-        bail!(
-            "--dropout cannot apply to --ablation no-graph: the w/o Graph MLP reads the flat observation, which has no communication graph to drop edges from"
-        );
-    }
-    let p = &cfg.ppo;
-    if p.n_envs == 0 || p.rollout_len == 0 || p.epochs == 0 || p.minibatches == 0 {
-        bail!("--n-envs, --rollout-len, --epochs and --minibatches must all be > 0");
-    }
-    if !(p.lr.is_finite() && p.lr > 0.0) {
-        bail!("--lr must be a positive finite number, got {}", p.lr);
-    }
-    if !(p.ent_coef.is_finite() && p.ent_coef >= 0.0) {
-        bail!("--ent-coef must be finite and >= 0, got {}", p.ent_coef);
-    }
-    if let Some(e) = p.ent_coef_end
-        && !(e.is_finite() && e >= 0.0)
-    {
-        bail!("--ent-coef-end must be finite and >= 0, got {e}");
-    }
-    for (name, v) in [("--gamma", p.gamma), ("--gae-lambda", p.lambda)] {
-        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-            bail!("{name} must be in [0, 1], got {v}");
+/// Parses the process's arguments and runs the command; errors are printed to stderr.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli.cmd) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
         }
     }
-    if !(p.clip.is_finite() && p.clip > 0.0) {
-        bail!("--clip must be a positive finite number, got {}", p.clip);
-    }
-    if !(p.vf_coef.is_finite() && p.vf_coef >= 0.0) {
-        bail!("--vf-coef must be finite and >= 0, got {}", p.vf_coef);
-    }
-    if !(p.head_gain.is_finite() && p.head_gain > 0.0) {
-        bail!(
-            "--head-gain must be a positive finite number, got {}",
-            p.head_gain
-        );
-    }
-    Ok(())
 }
 
-/// `agtrl train`.
-pub fn train(
-    cfg: &TrainConfig,
-    out: &Path,
-    resume: bool,
-    progress: bool,
-    max_updates: Option<u64>,
-    time_limit_min: Option<f64>,
-) -> anyhow::Result<()> {
-    if let Some(bc) = &cfg.warm_start {
-        bc.validate().map_err(anyhow::Error::msg)?;
-        bc.check_env(&cfg.env).map_err(anyhow::Error::msg)?;
-        if cfg.algo.is_vd() {
-            bail!("--warm-start needs --algo ppo (got {})", cfg.algo);
+#[derive(Parser)]
+#[command(
+    name = "agtrl",
+    version,
+    about = "Train and evaluate AGTRL multi-agent policies"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a policy into a run folder.
+    Train(Box<TrainArgs>),
+    /// Greedy evaluation of a run's final model.
+    Eval(EvalArgs),
+    /// MPE: the run's final model (greedy) next to the scripted policies on the same
+    /// episodes (reset seeds SEED..SEED+EPISODES-1, the `scripted_scores` protocol).
+    CompareScripted {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Episodes per policy.
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        /// First reset seed (SMAC's win-rate table uses 1000).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+        #[arg(long, hide = true)]
+        smac_opponent: Option<String>,
+        /// SMAC diagnostics: every row at this curriculum handicap (enemy start-health
+        /// fraction in (0, 1]) instead of the real map.
+        #[arg(long, value_name = "LEVEL")]
+        handicap: Option<f32>,
+        /// JSON output (default: RUN/compare-scripted-ep<E>-s<S>.json).
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The multi-seed table: every `eval*.json` of the given run folders, grouped by
+    /// experiment (env, learner, ablations) and evaluation condition, mean ± std over seeds.
+    Summary {
+        /// Run folders (e.g. `runs/spread-*`).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Also write the rows as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Draw a run's learning curves (curves.png).
+    Plot {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output PNG (default: RUN/curves.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Time the selected burn backend (forward at batch 1 / 48, a training step).
+    BenchBackend {
+        /// Forward iterations.
+        #[arg(long, default_value_t = 2000)]
+        iters: usize,
+        /// Training minibatch size.
+        #[arg(long, default_value_t = 600)]
+        minibatch: usize,
+    },
+    /// Replay mpe2 traces (checked to 1e-9) and JaxMARL SMAX traces (per step and
+    /// free-running; tolerances in agtrl-env's `trace::smax`), by each file's header.
+    ReplayTrace {
+        /// Trace files or folders of them.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Paired statistics of per-seed scores (t-test, exact Wilcoxon, Friedman, Nemenyi,
+    /// 95 % CI, IQM, probability of improvement) as JSON.
+    Stats {
+        /// `{"higher_is_better": true, "scores": {"METHOD": [..], ..}, "reference": "METHOD"}`.
+        file: PathBuf,
+    },
+    /// Studies: grids of runs and evaluations described by `studies/<name>.toml`.
+    #[command(subcommand)]
+    Study(StudyCmd),
+}
+
+#[derive(Subcommand)]
+enum StudyCmd {
+    /// Every run and evaluation of the study with its state (missing, partial, done).
+    Plan(StudyAt),
+    /// Train or resume and evaluate what is missing.
+    Run {
+        #[command(flatten)]
+        at: StudyAt,
+        /// Only the runs with index mod N = K (0 <= K < N), e.g. a Slurm array task.
+        #[arg(long, value_name = "K/N", value_parser = agtrl_study::study::parse_shard)]
+        shard: Option<(usize, usize)>,
+        /// Start no training chunk, run or evaluation after this many minutes.
+        #[arg(long, value_name = "M")]
+        time_limit_min: Option<f64>,
+        /// Runs trained at the same time (worker threads).
+        #[arg(long, value_name = "J", default_value_t = 1)]
+        jobs: usize,
+    },
+    /// Tables (Markdown, CSV, JSON) and PNG figures into RESULTS/<study>/.
+    Report {
+        #[command(flatten)]
+        at: StudyAt,
+        /// Results folder.
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// Regenerate from RESULTS/<study>/summaries.json alone (no run folders needed).
+        #[arg(long)]
+        from_summaries: bool,
+    },
+}
+
+#[derive(Args)]
+struct StudyAt {
+    /// The study file (e.g. studies/tiny.toml).
+    study: PathBuf,
+    /// Folder holding the studies' run folders (RUNS/<study>/<experiment>/seed-<s>).
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+}
+
+/// A flag's value written into a config field: the value itself, or `Some(value)` for an
+/// optional field.
+trait SetFlag<T> {
+    fn set_flag(&mut self, v: T);
+}
+
+impl<T> SetFlag<T> for T {
+    fn set_flag(&mut self, v: T) {
+        *self = v;
+    }
+}
+
+impl<T> SetFlag<T> for Option<T> {
+    fn set_flag(&mut self, v: T) {
+        *self = Some(v);
+    }
+}
+
+/// Declares a clap [`Args`] struct of optional `--flag`s, each overriding one config field
+/// (`flag: Type => field.path`), with one `apply` method per named config type (writes the
+/// flags given) and `any` (whether any is given). A new flag is one line here.
+macro_rules! overrides {
+    ($(#[$m:meta])* struct $name:ident { $($apply:ident: $cfg:ty),+ $(,)? } $body:tt) => {
+        overrides!(@struct $(#[$m])* $name $body);
+        $(overrides!(@apply $name $apply $cfg $body);)+
+    };
+    (@struct $(#[$m:meta])* $name:ident {
+        $($(#[$fm:meta])* $flag:ident: $t:ty => $($field:ident).+),* $(,)?
+    }) => {
+        $(#[$m])*
+        #[derive(Args, Clone, Debug, Default)]
+        struct $name {
+            $($(#[$fm])* #[arg(long)] $flag: Option<$t>,)*
         }
-    }
-    if let Some(h) = &cfg.handicap {
-        h.validate().map_err(anyhow::Error::msg)?;
-        // Refuse an environment without a handicap before anything is written.
-        build_envs(cfg, &EvalOverrides::default(), 1)
-            .context("cannot build the environment")?
-            .set_handicap(h.start)
-            .context("--handicap")?;
-    }
-    if cfg.algo.is_vd() {
-        return crate::vd::cli_train(cfg, out, resume, progress, max_updates, time_limit_min);
-    }
-    check_config(cfg)?;
-    let envs = build_envs(cfg, &EvalOverrides::default(), cfg.ppo.n_envs)
-        .context("cannot build the environment")?;
-    let d = envs.dims;
-    let policy_cfg = cfg.policy(d.feat, d.rows, d.actions);
-    policy_cfg.validate().map_err(anyhow::Error::msg)?;
-    let ckpt = run::prepare(out, cfg, resume)?;
-    let (mut learner, wall0) = match ckpt {
-        Some(ck) => {
-            let l = Ppo::resume(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps, &ck)
-                .map_err(|e| {
-                    anyhow::anyhow!(
-                        "{}: unusable checkpoint: {e}; the run folder was left as it is",
-                        out.join(files::CHECKPOINT).display()
-                    )
-                })?;
-            let wall = run::truncate_metrics(out, l.state().updates)?;
-            // `--steps` may extend a resumed run; record the new target.
-            write_atomic(
-                &out.join(files::CONFIG),
-                serde_json::to_string_pretty(cfg)?.as_bytes(),
-            )?;
-            (l, wall)
-        }
-        None => {
-            if resume {
-                run::truncate_metrics(out, 0)?;
+
+        impl $name {
+            /// Whether any of these flags is given.
+            #[allow(dead_code)]
+            fn any(&self) -> bool {
+                false $(|| self.$flag.is_some())*
             }
-            let mut ppo = Ppo::new(cfg.ppo.clone(), policy_cfg, envs, cfg.seed, cfg.steps)?;
-            if let Some(bc) = &cfg.warm_start {
-                let r = crate::bc::warm_start(&mut ppo, cfg, bc)?;
-                println!(
-                    "warm start ({} demonstration samples, {:.0} s): held-out agreement with {} {:.3} -> {:.3}",
-                    r.train_samples,
-                    r.wall_s,
-                    bc.teacher,
-                    r.heldout_agreement_before,
-                    r.heldout_agreement_after
-                );
-                write_atomic(
-                    &out.join(crate::bc::REPORT_FILE),
-                    serde_json::to_string_pretty(&r)?.as_bytes(),
-                )?;
+        }
+    };
+    (@apply $name:ident $apply:ident $cfg:ty {
+        $($(#[$fm:meta])* $flag:ident: $t:ty => $($field:ident).+),* $(,)?
+    }) => {
+        impl $name {
+            /// Writes the flags given into the config.
+            fn $apply(&self, c: &mut $cfg) {
+                $(if let Some(v) = self.$flag {
+                    c.$($field).+.set_flag(v);
+                })*
             }
-            (ppo, 0.0)
         }
     };
-    let mut last = (f64::NAN, f64::NAN);
-    let message = move |s: &crate::training::UpdateStats| {
-        if s.mean_return.is_finite() {
-            last = (s.mean_return, s.success);
-        }
-        format!(
-            "return {:.2} success {:.2} entropy {:.3}",
-            last.0, last.1, s.entropy
-        )
-    };
-    let limits = Limits {
-        progress,
-        max_updates,
-        time_limit_min,
-    };
-    drive(out, cfg, &mut learner, wall0, limits, message, |l: &Ppo| {
-        Actor::Policy(Box::new(l.policy()))
-    })
 }
 
-/// How long `train` runs in this invocation and whether it shows a progress bar.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Limits {
-    /// Show the progress bar (steps/s, return, ETA).
-    pub progress: bool,
-    /// Stop this invocation after this many updates (with a checkpoint).
-    pub max_updates: Option<u64>,
-    /// End the run after this many minutes of wall time.
-    pub time_limit_min: Option<f64>,
-}
-
-/// What `agtrl train` does once its learner (PPO or VD) is built or resumed: the progress
-/// bar, the update loop with checkpoints and limits, and the final greedy evaluation
-/// (`eval.json`). `message` is the progress bar's text after each update.
-pub(crate) fn drive<L: Learner>(
-    out: &Path,
-    cfg: &TrainConfig,
-    learner: &mut L,
-    wall0: f64,
-    limits: Limits,
-    mut message: impl FnMut(&crate::training::UpdateStats) -> String,
-    actor: impl FnOnce(&L) -> Actor,
-) -> anyhow::Result<()> {
-    let bar = if limits.progress {
-        ProgressBar::new(cfg.steps)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_position(learner.env_steps());
-    let mut on_update = |s: &crate::training::UpdateStats, _wall: f64| {
-        bar.set_position(s.env_steps);
-        bar.set_message(message(s));
-    };
-    let finished = run::train_loop_limited(
-        out,
-        learner,
-        cfg,
-        wall0,
-        limits.max_updates,
-        limits.time_limit_min.map(|m| m * 60.0),
-        &mut on_update,
-    )?;
-    bar.finish();
-    if !finished {
-        println!(
-            "stopped after {} updates with a checkpoint in {}; continue with --resume",
-            limits.max_updates.unwrap_or(0),
-            out.display()
-        );
-        return Ok(());
-    }
-    if cfg.final_eval_episodes > 0 {
-        let device = crate::backend::device();
-        let mut actor = actor(learner);
-        let mut envs = build_envs(
-            cfg,
-            &EvalOverrides::default(),
-            cfg.final_eval_episodes.min(25),
-        )?;
-        let report = evaluate_actor(
-            &mut actor,
-            &mut envs,
-            cfg.final_eval_episodes,
-            EpisodeSeeds::Derived(1),
-            &device,
-        )?;
-        print_report(out, &EvalOverrides::default(), &report);
-        write_eval(
-            &out.join(files::EVAL),
-            out,
-            &EvalOverrides::default(),
-            &report,
-        )?;
-    }
-    println!("run folder: {}", out.display());
-    Ok(())
-}
-
-#[derive(Serialize)]
-struct EvalJson<'a> {
-    run: String,
-    overrides: &'a EvalOverrides,
-    #[serde(flatten)]
-    report: &'a EvalMetrics,
-}
-
-fn write_eval(path: &Path, run: &Path, ov: &EvalOverrides, r: &EvalMetrics) -> anyhow::Result<()> {
-    let j = EvalJson {
-        run: run.display().to_string(),
-        overrides: ov,
-        report: r,
-    };
-    write_atomic(path, serde_json::to_string_pretty(&j)?.as_bytes())?;
-    println!("wrote {}", path.display());
-    Ok(())
-}
-
-fn print_report(run: &Path, ov: &EvalOverrides, r: &EvalMetrics) {
-    let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
-    println!("{:<28} {}", "run", run.display());
-    println!(
-        "{:<28} {}",
-        "comm dropout",
-        opt(ov.comm_dropout.map(|v| v.to_string()))
-    );
-    println!(
-        "{:<28} {}",
-        "drop edges",
-        opt(ov.drop_edges.map(|v| v.to_string()))
-    );
-    println!("{:<28} {}", "agents", opt(ov.agents.map(|v| v.to_string())));
-    println!("{:<28} {}", "fov", opt(ov.fov.map(|v| v.to_string())));
-    if let Some(h) = ov.handicap {
-        println!("{:<28} {h} (not the real task)", "handicap");
-    }
-    println!("{:<28} {}", "episodes", r.episodes);
-    println!(
-        "{:<28} {:.3} ± {:.3}",
-        "mean per-agent return", r.mean_return, r.std_return
-    );
-    println!("{:<28} {:.3}", r.success_name, r.success);
-    if let Some(c) = r.collisions_per_episode {
-        println!("{:<28} {:.3}", "collisions / episode", c);
-    }
-    if let Some(c) = r.captures_per_episode {
-        println!("{:<28} {:.3}", "captures / episode", c);
+overrides! {
+    /// Flags shared by both learners: PPO's, and the value-decomposition learner's when
+    /// `--algo` selects one.
+    struct SharedArgs { apply_ppo: PpoConfig, apply_vd: VdConfig } {
+        /// Learning rate.
+        lr: f64 => lr,
+        /// Environment copies per rollout.
+        n_envs: usize => n_envs,
+        /// Discount γ.
+        gamma: f64 => gamma,
+        /// Scale of the initial policy head.
+        head_gain: f32 => head_gain,
     }
 }
 
-/// A run's final model as an evaluation actor: the AGTRL network, or the recurrent agent
-/// of `--algo qmix` / `vdn` (its model file carries [`crate::vd::RNN_CONFIG_KEY`]).
-pub(crate) fn load_run_actor(
-    run_dir: &Path,
-    dims: &crate::data::Dims,
-    device: &burn::tensor::Device,
-) -> anyhow::Result<Actor> {
-    let model_path = run_dir.join(files::MODEL);
-    let (tensors, meta) = crate::store::load_tensors(&model_path)?;
-    let Some(json) = meta.get(crate::vd::RNN_CONFIG_KEY) else {
-        return Ok(Actor::Policy(Box::new(load_run_policy(
-            run_dir, dims, device,
-        )?)));
-    };
-    let rcfg: crate::vd::RnnConfig = serde_json::from_str(json)
-        .with_context(|| format!("{}: {}", model_path.display(), crate::vd::RNN_CONFIG_KEY))?;
-    if rcfg.obs_dim != dims.rows * dims.feat || rcfg.agents != dims.agents {
-        bail!(
-            "{}: the recurrent agent reads {} observation values for {} agents, but the environment with these settings gives {} for {} (its input size is fixed)",
-            model_path.display(),
-            rcfg.obs_dim,
-            rcfg.agents,
-            dims.rows * dims.feat,
-            dims.agents
-        );
+overrides! {
+    /// PPO's flags.
+    struct PpoArgs { apply: PpoConfig } {
+        /// Steps per copy per rollout.
+        rollout_len: usize => rollout_len,
+        /// PPO epochs per rollout.
+        epochs: usize => epochs,
+        /// Minibatches per epoch.
+        minibatches: usize => minibatches,
+        /// Entropy coefficient.
+        ent_coef: f64 => ent_coef,
+        /// Entropy coefficient at the end of the run (linear decay from --ent-coef).
+        ent_coef_end: f64 => ent_coef_end,
+        /// GAE λ.
+        gae_lambda: f64 => lambda,
+        /// PPO clip range ε.
+        clip: f64 => clip,
+        /// Value loss coefficient.
+        vf_coef: f64 => vf_coef,
+        /// Value normalisation (running statistics) on or off.
+        value_norm: bool => value_norm,
+        /// Linear learning-rate decay over the run on or off.
+        lr_decay: bool => lr_decay,
     }
-    let agent = crate::vd::RnnAgent::from_tensors(&rcfg, &tensors, 1, device)
-        .with_context(|| format!("{}", model_path.display()))?;
-    Ok(Actor::rnn(agent, rcfg))
 }
 
-/// `agtrl eval`. With `first_seed`, episode k is reset with seed `first_seed + k` (the
-/// reference protocol of agtrl-env's `smac::evaluate`) instead of a seed derived from `seed`.
-pub fn eval(
-    run_dir: &Path,
-    episodes: usize,
-    ov: &EvalOverrides,
+overrides! {
+    /// PPO: how a time-limit episode end enters GAE (an error with a value-decomposition
+    /// `--algo`).
+    struct TruncationArgs { apply: PpoConfig } {
+        /// PPO: how an episode that ends by the time limit enters GAE: `bootstrap` (from the
+        /// critic's value of the observation after the last step) or `terminal`.
+        #[arg(value_parser = Truncation::parse)]
+        truncation: Truncation => truncation,
+    }
+}
+
+overrides! {
+    /// The value-decomposition flags (each overrides one [`VdConfig`] field; an error with
+    /// `--algo ppo`).
+    struct VdArgs { apply: VdConfig } {
+        /// VD: replay buffer capacity in episodes (Table 3: 5000).
+        buffer_episodes: usize => buffer_episodes,
+        /// VD: episodes per gradient step (Table 3: 32).
+        batch_episodes: usize => batch_episodes,
+        /// VD: copy the target networks every this many episodes (Table 3: 200).
+        target_every_episodes: u64 => target_every_episodes,
+        /// VD: environment steps over which ε anneals (Table 3: 100000).
+        eps_anneal_steps: u64 => eps_anneal_steps,
+        /// VD: final ε.
+        eps_end: f64 => eps_end,
+        /// VD: λ of the TD(λ) targets (0 = one-step TD).
+        td_lambda: f64 => td_lambda,
+        /// VD: Adam weight decay (Table 3: 1e-8).
+        weight_decay: f64 => weight_decay,
+        /// VD: dropout on the agent network's activations (Table 3: 0.01).
+        vd_dropout: f64 => dropout,
+        /// VD: finished episodes collected per update.
+        episodes_per_update: usize => episodes_per_update,
+        /// VD: gradient steps per update.
+        train_steps_per_update: usize => train_steps_per_update,
+        /// VD: per-parameter gradient-norm clip (0 = off).
+        max_grad_norm: f64 => max_grad_norm,
+    }
+}
+
+overrides! {
+    /// The entity view's flags.
+    struct ViewArgs { apply: ViewConfig } {
+        /// Communication radius (default: the paper's for the env).
+        radius: f32 => radius,
+        /// Field of view in degrees.
+        fov: f32 => fov_deg,
+        /// Training-time communication dropout.
+        dropout: f32 => dropout,
+    }
+}
+
+overrides! {
+    /// The run's own settings.
+    struct RunArgs { apply: TrainConfig } {
+        /// Agents (Spread N, tag predators).
+        agents: usize => agents,
+        /// Predator-Prey: distance-shaping coefficient of the predators' reward (mpe2's
+        /// `shape = True` is 0.1; 0 = off).
+        tag_shaping: f64 => tag_shaping,
+        /// Checkpoint every N updates.
+        checkpoint_every: usize => checkpoint_every,
+        /// Greedy evaluation episodes after training (0 = skip).
+        eval_episodes: usize => final_eval_episodes,
+    }
+}
+
+overrides! {
+    /// The behaviour-cloning warm start's settings (an error without `--warm-start`).
+    struct BcArgs { apply: BcConfig } {
+        /// Warm start: demonstration episodes.
+        bc_episodes: usize => episodes,
+        /// Warm start: epochs over the demonstrations.
+        bc_epochs: usize => epochs,
+        /// Warm start: probability of executing a random action while recording.
+        bc_noise: f64 => noise,
+        /// Warm start: Adam learning rate.
+        bc_lr: f64 => lr,
+    }
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Environment: spread, tag or smac:<scenario>.
+    #[arg(long)]
+    env: String,
+    /// Learner: ppo, qmix, vdn, agtrl-vd, agtrl-qmix (aliases vd, vd:transformer = agtrl-vd;
+    /// vd:qmix = agtrl-qmix).
+    #[arg(long, default_value = "ppo", value_parser = Algo::parse)]
+    algo: Algo,
+    /// Ablations (repeatable): no-graph, no-transformer, no-ag-in, no-is-ag, no-dynamic, no-adaptive.
+    #[arg(long, value_parser = Ablation::parse)]
+    ablation: Vec<Ablation>,
+    /// Total environment steps (default: the environment's, e.g. Spread 2 500 000).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed.
+    #[arg(long, default_value_t = 42)]
     seed: u64,
-    first_seed: Option<u64>,
-    json: Option<&Path>,
-) -> anyhow::Result<()> {
-    if episodes == 0 {
-        bail!("--episodes must be > 0");
-    }
-    if let Some(p) = ov.comm_dropout
-        && !(0.0..=1.0).contains(&p)
-    {
-        bail!("--comm-dropout must be in [0, 1], got {p}");
-    }
-    let cfg = run::load_config(run_dir)?;
-    if cfg.has(crate::config::Ablation::NoGraph)
-        && (ov.comm_dropout.is_some() || ov.drop_edges.is_some())
-    {
-        bail!(
-            "{}: --comm-dropout and --drop-edges cannot apply to a w/o Graph run: its MLP reads the flat observation, which has no communication graph",
-            run_dir.display()
-        );
-    }
-    let mut envs = build_envs(&cfg, ov, episodes.min(25))
-        .context("cannot build the evaluation environment")?;
-    let device = crate::backend::device();
-    let mut actor = load_run_actor(run_dir, &envs.dims, &device)?;
-    let seeds = match first_seed {
-        Some(s) => EpisodeSeeds::Consecutive(s),
-        None => EpisodeSeeds::Derived(seed),
-    };
-    let report = evaluate_actor(&mut actor, &mut envs, episodes, seeds, &device)?;
-    print_report(run_dir, ov, &report);
-    let path = match json {
-        Some(p) => p.to_path_buf(),
-        None => {
-            let mut name = eval_name(ov, episodes, seed);
-            if let Some(s) = first_seed {
-                name = name.replacen(&format!("-s{seed}"), &format!("-seeds{s}"), 1);
-            }
-            run_dir.join(name)
-        }
-    };
-    write_eval(&path, run_dir, ov, &report)
+    /// Run folder.
+    #[arg(long, required_unless_present = "dry_run")]
+    out: Option<PathBuf>,
+    /// Continue the run in --out from its checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Print every learner's parameters and FLOPs per forward on this environment (counted
+    /// from the layer shapes) and exit without training.
+    #[arg(long)]
+    dry_run: bool,
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(flatten)]
+    shared: SharedArgs,
+    #[command(flatten)]
+    ppo: PpoArgs,
+    #[command(flatten)]
+    truncation: TruncationArgs,
+    #[command(flatten)]
+    view: ViewArgs,
+    /// SMAC: one-hot enemy-index columns on enemy rows, so the policy can tell which
+    /// attack action hits which enemy it sees (off by default).
+    #[arg(long)]
+    smac_enemy_ids: bool,
+    /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+    #[arg(long, hide = true)]
+    smac_opponent: Option<String>,
+    /// Curriculum: start training with this handicap level in (0, 1] (SMAC: the enemies'
+    /// start-health fraction), rising linearly to 1 (the real task).
+    #[arg(long, value_name = "START")]
+    handicap: Option<f32>,
+    /// Curriculum: share of the run's steps after which the handicap is 1 (default 0.5).
+    #[arg(long, value_name = "F", requires = "handicap")]
+    handicap_until: Option<f64>,
+    /// Warm start the actor by behaviour cloning a teacher before PPO (tag: chase; SMAC:
+    /// SMAX's heuristic playing our side).
+    #[arg(long, value_parser = ["chase", "heuristic", "scripted", "planner"])]
+    warm_start: Option<String>,
+    /// Removed with the planner teacher (the flag is an error).
+    #[arg(long, hide = true)]
+    bc_planner_candidates: Option<usize>,
+    #[command(flatten)]
+    bc: BcArgs,
+    /// Stop this invocation after N updates with a checkpoint (continue later with --resume).
+    #[arg(long)]
+    max_updates: Option<u64>,
+    /// End the run after this many minutes of wall time (checkpoint, final model, eval).
+    #[arg(long)]
+    time_limit_min: Option<f64>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    vd: VdArgs,
 }
 
-fn eval_name(ov: &EvalOverrides, episodes: usize, seed: u64) -> String {
-    let mut s = format!("eval-ep{episodes}-s{seed}");
-    if let Some(v) = ov.comm_dropout {
-        s.push_str(&format!("-dropout{v}"));
+impl TrainArgs {
+    /// The run's configuration: the environment's defaults with the flags given; a flag that
+    /// cannot apply to this run is an error.
+    fn config(&self) -> anyhow::Result<TrainConfig> {
+        let out = self.out.clone().unwrap_or_default();
+        let steps = self.steps.unwrap_or_else(|| {
+            // `--resume` without `--steps` keeps the run's own target.
+            self.resume
+                .then(|| run::load_config(&out).ok())
+                .flatten()
+                .map(|c| c.steps)
+                .unwrap_or_else(|| TrainConfig::default_steps(&self.env))
+        });
+        let mut cfg = TrainConfig::new(&self.env, steps, self.seed);
+        cfg.algo = self.algo;
+        cfg.ablations = self.ablation.clone();
+        cfg.ablations.sort();
+        cfg.ablations.dedup();
+        self.shared.apply_ppo(&mut cfg.ppo);
+        self.ppo.apply(&mut cfg.ppo);
+        self.truncation.apply(&mut cfg.ppo);
+        if cfg.algo.is_vd() {
+            if self.truncation.any() {
+                bail!(
+                    "--truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"
+                );
+            }
+            if let Ok(v) = VdConfig::for_algo(cfg.algo) {
+                cfg.vd = v;
+            }
+            self.shared.apply_vd(&mut cfg.vd);
+            self.vd.apply(&mut cfg.vd);
+        } else if self.vd.any() {
+            bail!(
+                "the value-decomposition flags (--buffer-episodes, --td-lambda, ...) need a value-decomposition --algo (qmix, vdn, agtrl-vd, agtrl-qmix)"
+            );
+        }
+        self.view.apply(&mut cfg.view);
+        self.run.apply(&mut cfg);
+        cfg.smac_enemy_ids = self.smac_enemy_ids;
+        if self.smac_opponent.is_some() {
+            return Err(removed_smac_flag("--smac-opponent"));
+        }
+        if self.bc_planner_candidates.is_some() {
+            return Err(removed_smac_flag("--bc-planner-candidates"));
+        }
+        if let Some(t @ ("scripted" | "planner")) = self.warm_start.as_deref() {
+            return Err(removed_smac_flag(&format!(
+                "--warm-start {t} (use --warm-start heuristic)"
+            )));
+        }
+        cfg.handicap = self.handicap.map(|start| Handicap {
+            start,
+            until: self.handicap_until.unwrap_or(0.5),
+        });
+        if let Some(t) = &self.warm_start {
+            let mut bc = BcConfig {
+                teacher: t.clone(),
+                ..Default::default()
+            };
+            self.bc.apply(&mut bc);
+            cfg.warm_start = Some(bc);
+        } else if self.bc.any() {
+            bail!("--bc-episodes/--bc-epochs/--bc-noise/--bc-lr need --warm-start");
+        }
+        Ok(cfg)
     }
-    if let Some(v) = ov.drop_edges {
-        s.push_str(&format!("-drop{v}"));
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// The run folder.
+    #[arg(long)]
+    run: PathBuf,
+    /// Episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Independent communication dropout probability.
+    #[arg(long)]
+    comm_dropout: Option<f32>,
+    /// Drop exactly this many edges per step.
+    #[arg(long)]
+    drop_edges: Option<usize>,
+    /// Number of agents.
+    #[arg(long)]
+    agents: Option<usize>,
+    /// Field of view in degrees.
+    #[arg(long)]
+    fov: Option<f32>,
+    /// Removed: SMAC plays SMAX's heuristic enemy only (the flag is an error).
+    #[arg(long, hide = true)]
+    smac_opponent: Option<String>,
+    /// Diagnostics: evaluate at this curriculum handicap level in (0, 1] instead of the
+    /// real task (SMAC: the enemies' start-health fraction).
+    #[arg(long, value_name = "LEVEL")]
+    handicap: Option<f32>,
+    /// Evaluation seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Reset episode k with seed START + k instead of a seed derived from --seed (the
+    /// SMAC reference rows of `compare-scripted --seed 1000` use 1000).
+    #[arg(long, value_name = "START")]
+    episode_seeds: Option<u64>,
+    /// JSON output (default: RUN/eval-<settings>.json).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// The error for a flag that belonged to agtrl's former SMAC simulator.
+fn removed_smac_flag(flag: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{flag} was removed: smac:<map> runs SMAX's rules against SMAX's heuristic \
+         enemy (see agtrl-env's SMAC.md)"
+    )
+}
+
+/// Runs one parsed command: `main`, and `agtrl study run` for every `train` and `eval` it
+/// needs (so a study's run is exactly the `agtrl train` / `agtrl eval` command line).
+fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
+        Cmd::Train(a) => {
+            let cfg = a.config()?;
+            if a.dry_run {
+                return print_dry_run(&cfg);
+            }
+            crate::run::train(
+                &cfg,
+                &a.out.clone().unwrap_or_default(),
+                a.resume,
+                !a.quiet,
+                a.max_updates,
+                a.time_limit_min,
+            )
+        }
+        Cmd::Eval(a) => {
+            if a.smac_opponent.is_some() {
+                return Err(removed_smac_flag("--smac-opponent"));
+            }
+            let ov = crate::inference::EvalOverrides {
+                comm_dropout: a.comm_dropout,
+                drop_edges: a.drop_edges,
+                agents: a.agents,
+                fov: a.fov,
+                handicap: a.handicap,
+            };
+            crate::run::eval(
+                &a.run,
+                a.episodes,
+                &ov,
+                a.seed,
+                a.episode_seeds,
+                a.json.as_deref(),
+            )
+        }
+        Cmd::CompareScripted {
+            run,
+            episodes,
+            seed,
+            smac_opponent,
+            handicap,
+            json,
+        } => {
+            if smac_opponent.is_some() {
+                return Err(removed_smac_flag("--smac-opponent"));
+            }
+            crate::compare::run(
+                &run,
+                episodes,
+                seed,
+                crate::compare::SmacSetup { handicap },
+                json.as_deref(),
+            )
+        }
+        Cmd::Summary { runs, json } => crate::summary::print(&runs, json.as_deref()),
+        Cmd::Plot { run, out } => plot(&run, out.as_deref()),
+        Cmd::ReplayTrace { files } => replay_trace(&files),
+        Cmd::BenchBackend { iters, minibatch } => crate::backend::bench(iters, minibatch),
+        Cmd::Stats { file } => crate::study::stats(&file),
+        Cmd::Study(StudyCmd::Plan(a)) => crate::study::plan(&a.study, &a.runs),
+        Cmd::Study(StudyCmd::Run {
+            at,
+            shard,
+            time_limit_min,
+            jobs,
+        }) => crate::study::run(
+            &at.study,
+            &at.runs,
+            shard,
+            time_limit_min,
+            jobs,
+            &|(cmd, args): &agtrl_study::runner::Command| {
+                let argv = std::iter::once("agtrl")
+                    .chain(std::iter::once(*cmd))
+                    .map(String::from)
+                    .chain(args.iter().cloned());
+                let cli = Cli::try_parse_from(argv).map_err(|e| e.to_string())?;
+                dispatch(cli.cmd).map_err(|e| format!("{e:#}"))
+            },
+        ),
+        Cmd::Study(StudyCmd::Report {
+            at,
+            results,
+            from_summaries,
+        }) => crate::study::report(&at.study, &at.runs, &results, from_summaries),
     }
-    if let Some(v) = ov.agents {
-        s.push_str(&format!("-agents{v}"));
+}
+
+/// `agtrl train --dry-run`: every learner's parameters and FLOPs on the run's environment.
+fn print_dry_run(cfg: &TrainConfig) -> anyhow::Result<()> {
+    let rows = crate::vd::dry_run(cfg)?;
+    println!(
+        "{:<11} {:>12} {:>17} {:>14} {:>19}",
+        "algo", "agent params", "agent FLOPs/step", "central params", "central FLOPs/step"
+    );
+    for c in rows {
+        println!(
+            "{:<11} {:>12} {:>17} {:>14} {:>19}",
+            c.algo.name(),
+            c.agent_params,
+            c.agent_flops,
+            c.central_params,
+            c.central_flops
+        );
     }
-    if let Some(v) = ov.fov {
-        s.push_str(&format!("-fov{v}"));
-    }
-    if let Some(v) = ov.handicap {
-        s.push_str(&format!("-handicap{v}"));
-    }
-    s.push_str(".json");
-    s
+    Ok(())
 }
 
 /// `agtrl plot`.
@@ -442,100 +684,5 @@ pub fn replay_trace(paths: &[PathBuf]) -> anyhow::Result<()> {
     if !failed.is_empty() {
         bail!("{} trace(s) failed: {}", failed.len(), failed.join(", "));
     }
-    Ok(())
-}
-
-/// `agtrl bench-backend`: times the selected backend on a Spread-sized policy (R = 6 rows,
-/// D = 7 features, paper sizes): forward at batch 1 and 48 (no autodiff), and a full PPO-style
-/// training step (forward + backward + Adam) on a minibatch of `mb` samples. Prints one
-/// JSON line.
-pub fn bench_backend(iters: usize, mb: usize) -> anyhow::Result<()> {
-    // CPU time of this thread (ns, Linux schedstat): robust to other load on shared cores.
-    fn cpu_ns() -> f64 {
-        std::fs::read_to_string("/proc/thread-self/schedstat")
-            .ok()
-            .and_then(|s| {
-                s.split_whitespace()
-                    .next()
-                    .and_then(|x| x.parse::<f64>().ok())
-            })
-            .unwrap_or(f64::NAN)
-    }
-    use crate::data::{mat_tensor, to_vec};
-    use crate::model::{ActorCritic, Critic, SplitMix, critic_names, init_tensors, param_names};
-    use burn::module::Module;
-    use burn::optim::{AdamConfig, GradientsParams};
-    use burn::tensor::{Bool, Tensor, TensorData};
-    use std::time::Instant;
-    let (r, d, a, c) = (6usize, 7usize, 5usize, 22usize);
-    let pcfg = crate::model::PolicyConfig::paper(d, r, a);
-    let mut rng = SplitMix::new(1);
-    let mut tensors = init_tensors(&param_names(&pcfg), &mut rng, 1.0);
-    tensors.extend(init_tensors(&critic_names(c, 64, 2), &mut rng, 1.0));
-    let inputs = |b: usize, rng: &mut SplitMix, dev: &burn::tensor::Device| {
-        let obs: Vec<f32> = (0..b * r * d).map(|_| rng.next_f32() * 2.0 - 1.0).collect();
-        let allow: Vec<bool> = (0..b * r * r)
-            .map(|i| (i % (r + 1) == 0) || rng.next_f32() < 0.6)
-            .collect();
-        (
-            Tensor::<3>::from_data(TensorData::new(obs, [b, r, d]), dev),
-            Tensor::<3, Bool>::from_data(TensorData::new(allow, [b, r, r]), dev),
-        )
-    };
-    let dev = crate::backend::device();
-    let policy = Policy::from_tensors(&pcfg, &tensors, &dev)?;
-    let mut fwd = |b: usize| -> (f64, f64) {
-        let (o, al) = inputs(b, &mut rng, &dev);
-        let _ = to_vec(policy.forward(o.clone(), al.clone()));
-        let (t, c) = (Instant::now(), cpu_ns());
-        for _ in 0..iters {
-            let _ = to_vec(policy.forward(o.clone(), al.clone()));
-        }
-        (
-            t.elapsed().as_secs_f64() / iters as f64,
-            (cpu_ns() - c) * 1e-9 / iters as f64,
-        )
-    };
-    let f1 = fwd(1);
-    let f48 = fwd(48);
-    let adev = dev.clone().autodiff();
-    let mut model = ActorCritic {
-        policy: Policy::from_tensors(&pcfg, &tensors, &adev)?,
-        critic: Critic::from_tensors(c, 64, 2, &tensors, 1000, &adev)?,
-    };
-    let mut optim = AdamConfig::new().init();
-    let steps = (iters / 50).max(5);
-    let mut rng = SplitMix::new(2);
-    let mut step = |model: ActorCritic, optim: &mut burn::optim::ModuleOptimizer| -> ActorCritic {
-        let (o, al) = inputs(mb, &mut rng, &adev);
-        let crit = mat_tensor((0..mb * c).map(|_| rng.next_f32()).collect(), mb, c, &adev);
-        let q = model.policy.forward(o, al);
-        let loss = burn::tensor::activation::log_softmax(q, 1).mean()
-            + model.critic.forward(crit).powi_scalar(2).mean();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        optim.step(1e-4, model, grads)
-    };
-    model = step(model, &mut optim);
-    let (t, c) = (Instant::now(), cpu_ns());
-    for _ in 0..steps {
-        model = step(model, &mut optim);
-    }
-    let train = t.elapsed().as_secs_f64() / steps as f64;
-    let train_cpu = (cpu_ns() - c) * 1e-9 / steps as f64;
-    let _ = model.num_params();
-    println!(
-        "{{\"backend\": \"{}\", \"simd\": {}, \"attn_gemm\": {}, \"forward_b1_us\": {:.1}, \"forward_b1_cpu_us\": {:.1}, \"forward_b48_us\": {:.1}, \"forward_b48_cpu_us\": {:.1}, \"train_step_mb{}_ms\": {:.2}, \"train_step_cpu_ms\": {:.2}, \"train_cpu_us_per_sample\": {:.1}}}",
-        crate::backend::selected(),
-        cfg!(feature = "simd"),
-        std::env::var("AGTRL_ATTN_MATMUL").is_ok_and(|v| v == "1"),
-        f1.0 * 1e6,
-        f1.1 * 1e6,
-        f48.0 * 1e6,
-        f48.1 * 1e6,
-        mb,
-        train * 1e3,
-        train_cpu * 1e3,
-        train_cpu * 1e6 / mb as f64
-    );
     Ok(())
 }

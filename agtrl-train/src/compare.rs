@@ -395,7 +395,7 @@ fn run_smac(
     let envs = crate::inference::build_envs(cfg, &EvalOverrides::default(), 1)
         .context("cannot build the evaluation environment")?;
     let device = crate::backend::device();
-    let policy = crate::inference::load_run_policy(run_dir, &envs.dims, &device)?;
+    let policy = crate::run::load_run_policy(run_dir, &envs.dims, &device)?;
     let c = compare_smac(&policy, cfg, episodes, seed0, setup, &device)?;
     print!("{c}");
     let mut suffix = String::new();

@@ -339,7 +339,7 @@ pub struct TrainConfig {
     pub ppo: PpoConfig,
     /// Value-decomposition hyperparameters (`--algo vd*`; defaults = the paper's Table 3).
     #[serde(default)]
-    pub vd: crate::vd::VdConfig,
+    pub vd: VdConfig,
     /// Checkpoint every this many updates.
     pub checkpoint_every: usize,
     /// Greedy evaluation episodes at the end of training.
@@ -354,7 +354,7 @@ pub struct TrainConfig {
     /// Behaviour-cloning warm start of the actor before PPO (`None` = off); see
     /// [`crate::bc`].
     #[serde(default)]
-    pub warm_start: Option<crate::bc::BcConfig>,
+    pub warm_start: Option<BcConfig>,
     /// SMAC: enemy-id columns in the entity view (`agtrl_env::smac::SmacEnv::set_enemy_ids`),
     /// so the policy can tell which attack action hits which enemy row; off by default.
     #[serde(default)]
@@ -436,7 +436,7 @@ impl TrainConfig {
             layers: 2,
             ffn: 64,
             ppo: PpoConfig::default(),
-            vd: crate::vd::VdConfig::default(),
+            vd: VdConfig::default(),
             checkpoint_every: 5,
             final_eval_episodes: 100,
             tag_shaping: Self::default_tag_shaping(env),
@@ -465,4 +465,314 @@ impl TrainConfig {
             graph: !self.has(Ablation::NoGraph),
         }
     }
+}
+
+/// The teachers and the environments they teach.
+pub const TEACHERS: [(&str, &str); 2] = [("chase", "tag"), ("heuristic", "smac:<scenario>")];
+
+/// Behaviour-cloning settings (`config.json` → `"warm_start"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BcConfig {
+    /// Teacher: `chase` (Predator-Prey's chase-nearest) or `heuristic` (SMAC: SMAX's
+    /// heuristic as our side).
+    pub teacher: String,
+    /// Demonstration episodes (10 % of them are held out for the agreement check).
+    pub episodes: usize,
+    /// Passes over the training demonstrations.
+    pub epochs: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Minibatch size (samples).
+    pub minibatch: usize,
+    /// Probability that a demonstration step executes a random action instead of the
+    /// teacher's (the label stays the teacher's).
+    pub noise: f64,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        BcConfig {
+            teacher: "chase".into(),
+            episodes: 400,
+            epochs: 8,
+            lr: 1e-3,
+            minibatch: 256,
+            noise: 0.2,
+        }
+    }
+}
+
+impl BcConfig {
+    /// Checks the settings; the message names the flag.
+    pub fn validate(&self) -> Result<(), String> {
+        if !TEACHERS.iter().any(|(t, _)| *t == self.teacher) {
+            return Err(format!(
+                "unknown --warm-start teacher `{}`; valid: chase, heuristic",
+                self.teacher
+            ));
+        }
+        if self.episodes < 2 || self.epochs == 0 || self.minibatch == 0 {
+            return Err("--bc-episodes must be >= 2, --bc-epochs and the minibatch > 0".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(format!(
+                "--bc-lr must be positive and finite, got {}",
+                self.lr
+            ));
+        }
+        if !(self.noise.is_finite() && (0.0..=1.0).contains(&self.noise)) {
+            return Err(format!("--bc-noise must be in [0, 1], got {}", self.noise));
+        }
+        Ok(())
+    }
+
+    /// Checks that the teacher teaches `env`; the message names both.
+    pub fn check_env(&self, env: &str) -> Result<(), String> {
+        let ok = match self.teacher.as_str() {
+            "chase" => env == "tag",
+            _ => env.starts_with("smac:"),
+        };
+        if ok {
+            Ok(())
+        } else {
+            let want = TEACHERS
+                .iter()
+                .find(|(t, _)| *t == self.teacher)
+                .map_or("?", |(_, e)| e);
+            Err(format!(
+                "--warm-start {} needs --env {want}, not {env}",
+                self.teacher
+            ))
+        }
+    }
+}
+
+/// Which mixer combines the agents' Q values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MixerKind {
+    /// QMIX monotonic hypernetwork mixer.
+    Qmix,
+    /// The paper's transformer mixer (Fig. 2), TransfQMIX-style.
+    #[default]
+    Transformer,
+    /// VDN (Sunehag et al. 2018): `Q_tot = Σ_i Q_i`, no parameters.
+    Vdn,
+}
+
+impl MixerKind {
+    /// Parses `qmix` / `transformer`; the error lists the valid names.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "qmix" => Ok(MixerKind::Qmix),
+            "transformer" => Ok(MixerKind::Transformer),
+            "vdn" => Ok(MixerKind::Vdn),
+            _ => Err(format!(
+                "unknown mixer `{s}`; valid: qmix, transformer, vdn"
+            )),
+        }
+    }
+}
+
+/// Value-decomposition hyperparameters; the defaults are the paper's Table 3 (the agent
+/// network's hidden 32 / 4 heads / 2 blocks live in [`TrainConfig`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct VdConfig {
+    /// Which per-agent Q network.
+    pub agent: AgentKind,
+    /// Which mixer.
+    pub mixer: MixerKind,
+    /// GRU hidden size of the recurrent agent (pymarl2's `rnn_hidden_dim`).
+    pub rnn_hidden: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam weight decay.
+    pub weight_decay: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// λ of the TD(λ) targets (0 = one-step TD(0), QMIX's original target; default 0.6,
+    /// pymarl2's fine-tuned QMIX, whose other settings are the paper's Table 3).
+    pub td_lambda: f64,
+    /// Replay buffer capacity in episodes.
+    pub buffer_episodes: usize,
+    /// Episodes per gradient step.
+    pub batch_episodes: usize,
+    /// Copy the target networks every this many finished episodes.
+    pub target_every_episodes: u64,
+    /// ε at the start.
+    pub eps_start: f64,
+    /// ε after annealing.
+    pub eps_end: f64,
+    /// Environment steps over which ε anneals linearly.
+    pub eps_anneal_steps: u64,
+    /// Dropout probability on the agent network's activations (training forward only).
+    pub dropout: f64,
+    /// Environment copies stepped in parallel (sequentially, in index order).
+    pub n_envs: usize,
+    /// Finished episodes collected per update.
+    pub episodes_per_update: usize,
+    /// Gradient steps per update.
+    pub train_steps_per_update: usize,
+    /// Gradient norm clip (0 = off): per parameter (burn's clip), or over all parameters
+    /// together with [`Self::global_grad_clip`].
+    pub max_grad_norm: f64,
+    /// Clip the global gradient norm (PyTorch's `clip_grad_norm_`, pymarl2's) instead of
+    /// each parameter's.
+    pub global_grad_clip: bool,
+    /// Mixing embedding E (QMIX `mixing_embed_dim`, transformer-mixer token width).
+    pub mixer_embed: usize,
+    /// QMIX hypernetwork hidden width.
+    pub hypernet_embed: usize,
+    /// Transformer mixer heads.
+    pub mixer_heads: usize,
+    /// Transformer mixer FFN width.
+    pub mixer_ffn: usize,
+    /// Scale of the initial Q head.
+    pub head_gain: f32,
+    /// Refuse replay buffers whose padded episodes would need more bytes than this.
+    pub max_buffer_bytes: u64,
+}
+
+impl Default for VdConfig {
+    fn default() -> Self {
+        VdConfig {
+            agent: AgentKind::Agtrl,
+            mixer: MixerKind::Transformer,
+            rnn_hidden: 64,
+            lr: 1e-3,
+            weight_decay: 1e-8,
+            gamma: 0.99,
+            td_lambda: 0.6,
+            buffer_episodes: 5000,
+            batch_episodes: 32,
+            target_every_episodes: 200,
+            eps_start: 1.0,
+            eps_end: 0.05,
+            eps_anneal_steps: 100_000,
+            dropout: 0.01,
+            n_envs: 8,
+            episodes_per_update: 8,
+            train_steps_per_update: 1,
+            max_grad_norm: 10.0,
+            global_grad_clip: false,
+            mixer_embed: 32,
+            hypernet_embed: 32,
+            mixer_heads: 4,
+            mixer_ffn: 64,
+            head_gain: 1.0,
+            max_buffer_bytes: 8 << 30,
+        }
+    }
+}
+
+impl VdConfig {
+    /// The defaults of a value-decomposition `algo`: the paper's Table 3 for everything
+    /// shared, plus the algorithm's own settings where its paper / pymarl2 fixes them
+    /// (qmix / vdn: pymarl2's GRU agent with hidden 64, `hypernet_embed` 64, no dropout).
+    /// `ppo` is an error.
+    pub fn for_algo(algo: Algo) -> Result<Self, String> {
+        // The AGTRL agent's gradient step costs ~20x the GRU agent's on one core; one step
+        // per 24 finished episodes keeps its learners at >= 2 000 env steps/s.
+        let agtrl = VdConfig {
+            n_envs: 24,
+            episodes_per_update: 24,
+            ..VdConfig::default()
+        };
+        let base = VdConfig::default();
+        let rnn = VdConfig {
+            agent: AgentKind::Rnn,
+            dropout: 0.0,
+            global_grad_clip: true,
+            hypernet_embed: 64,
+            ..base.clone()
+        };
+        Ok(match algo {
+            Algo::AgtrlVd => agtrl,
+            Algo::AgtrlQmix => VdConfig {
+                mixer: MixerKind::Qmix,
+                ..agtrl
+            },
+            Algo::Qmix => VdConfig {
+                mixer: MixerKind::Qmix,
+                ..rnn
+            },
+            Algo::Vdn => VdConfig {
+                mixer: MixerKind::Vdn,
+                ..rnn
+            },
+            other => return Err(format!("`{other}` is not a value-decomposition algo")),
+        })
+    }
+
+    /// Checks every field; the message names the first bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = [
+            ("lr", self.lr),
+            ("gamma", self.gamma),
+            ("eps_start", self.eps_start),
+        ];
+        for (name, v) in pos {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be a positive finite number, got {v}"));
+            }
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return Err(format!(
+                "weight_decay must be >= 0, got {}",
+                self.weight_decay
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.td_lambda) {
+            return Err(format!(
+                "td_lambda must be in [0, 1], got {}",
+                self.td_lambda
+            ));
+        }
+        if self.gamma > 1.0 {
+            return Err(format!("gamma must be <= 1, got {}", self.gamma));
+        }
+        if !(0.0..=self.eps_start).contains(&self.eps_end) || self.eps_start > 1.0 {
+            return Err(format!(
+                "need 0 <= eps_end ({}) <= eps_start ({}) <= 1",
+                self.eps_end, self.eps_start
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(format!("dropout must be in [0, 1), got {}", self.dropout));
+        }
+        if self.agent == AgentKind::Rnn && self.mixer == MixerKind::Transformer {
+            return Err("the transformer mixer reads the AGTRL agent's embeddings; use it with agent = agtrl".into());
+        }
+        for (name, v) in [
+            ("rnn_hidden", self.rnn_hidden),
+            ("buffer_episodes", self.buffer_episodes),
+            ("batch_episodes", self.batch_episodes),
+            ("n_envs", self.n_envs),
+            ("episodes_per_update", self.episodes_per_update),
+            ("target_every_episodes", self.target_every_episodes as usize),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} must be > 0"));
+            }
+        }
+        if self.batch_episodes > self.buffer_episodes {
+            return Err(format!(
+                "batch_episodes ({}) exceeds buffer_episodes ({})",
+                self.batch_episodes, self.buffer_episodes
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The per-agent Q network of a value-decomposition learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// The AGTRL graph-transformer network ([`crate::model::Policy`]) on entity rows.
+    #[default]
+    Agtrl,
+    /// pymarl2's GRU agent ([`crate::vd::RnnAgent`]) on the flat observation ++ agent id.
+    Rnn,
 }

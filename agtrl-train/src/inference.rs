@@ -1,16 +1,13 @@
 //! Building environments for a run, and greedy evaluation of a policy.
 
-use std::path::Path;
-
 use agtrl_env::{EnvOptions, MultiAgentEnv, ObsView, make_env};
-use anyhow::Context;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Ablation, TrainConfig};
 use crate::data::{Dims, EnvBatch, ObsBatch, StepReport, obs_tensors, to_vec};
 use crate::model::Policy;
-use crate::vd::rnn::{RnnAgent, RnnConfig, with_agent_ids};
+use crate::rnn::{RnnAgent, RnnConfig, with_agent_ids};
 
 pub use agtrl_env::eval::EvalMetrics;
 
@@ -275,25 +272,4 @@ pub fn evaluate_actor(
         Some(spec) => EvalMetrics::from_episodes(&spec, &finished),
         None => EvalMetrics::default(),
     })
-}
-
-/// A run folder's final model on `device`, checked against the evaluation environment's
-/// rows and features (`dims`): a mismatch is an error naming both.
-pub fn load_run_policy(
-    run_dir: &Path,
-    dims: &crate::data::Dims,
-    device: &burn::tensor::Device,
-) -> anyhow::Result<Policy> {
-    let model_path = run_dir.join(crate::run::files::MODEL);
-    let (pcfg, tensors) = crate::store::load_policy(&model_path, dims.rows)?;
-    if pcfg.feat_dim != dims.feat {
-        anyhow::bail!(
-            "{}: the policy reads {} features per row, but the environment with these settings gives {}",
-            model_path.display(),
-            pcfg.feat_dim,
-            dims.feat
-        );
-    }
-    Policy::from_tensors(&pcfg, &tensors, device)
-        .with_context(|| format!("{}", model_path.display()))
 }

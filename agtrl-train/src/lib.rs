@@ -1,9 +1,24 @@
-//! The agtrl trainer: AGTRL policies in burn, trained with PPO/GAE on agtrl-env.
+//! The agtrl trainer: AGTRL policies in burn, trained with PPO/GAE or value decomposition
+//! on agtrl-env.
 //!
 //! Layout as in burn's examples: [`model`] (the policy and critic), [`data`] (observations
 //! into tensors), [`training`] (the [`training::Learner`] seam and PPO), [`inference`]
-//! (greedy evaluation), [`run`] (run folders, checkpoints), [`store`] (safetensors in the
-//! PyTorch reference's naming), [`cli`] behind the thin `agtrl` binary.
+//! (environments for a run, greedy evaluation), [`run`] (run folders, checkpoints, the
+//! training driver), [`store`] (safetensors in the PyTorch reference's naming), [`cli`]
+//! (flags and dispatch) behind the thin `agtrl` binary.
+//!
+//! # How the modules depend on each other
+//!
+//! A module imports only modules to its right on its line or on the lines below
+//! (`tests/module_graph.rs` checks it, and that there is no cycle):
+//!
+//! ```text
+//! cli                                            flags, dispatch
+//! compare · summary · study · run                commands: baselines, tables, studies, run folders
+//! bc · vd · plot · metrics                       warm start, value decomposition, curves, metrics.csv
+//! training · inference · backend                 learner seam + PPO, actors + evaluation, device
+//! config · rnn · replay · store · data · model   plain data and networks
+//! ```
 //!
 //! ```
 //! use agtrl_train::config::TrainConfig;
@@ -38,6 +53,7 @@ pub mod metrics;
 pub mod model;
 pub mod plot;
 pub mod replay;
+pub mod rnn;
 pub mod run;
 pub mod store;
 pub mod study;

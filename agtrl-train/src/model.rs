@@ -858,3 +858,78 @@ pub fn masked_softmax(q: &[f32], avail: &[bool], out: &mut [f32]) {
         }
     }
 }
+
+/// Reads named tensors `{scope}{layer}.weight|bias` into burn layers with fixed
+/// parameter ids (`id_base + index` in `names` order).
+pub(crate) struct Src<'a> {
+    pub(crate) scope: &'static str,
+    pub(crate) tensors: &'a [NamedTensor],
+    pub(crate) names: &'a [(String, Vec<usize>)],
+    pub(crate) id_base: u64,
+    pub(crate) device: &'a Device,
+}
+
+impl Src<'_> {
+    fn get(&self, name: &str) -> Result<(&NamedTensor, &[usize], u64), BuildError> {
+        let idx = self
+            .names
+            .iter()
+            .position(|(n, _)| n == name)
+            .ok_or_else(|| BuildError::Missing(name.to_string()))?;
+        let want = &self.names[idx].1;
+        let t = self
+            .tensors
+            .iter()
+            .find(|t| t.name == name)
+            .ok_or_else(|| BuildError::Missing(name.to_string()))?;
+        if t.shape != *want || t.data.len() != want.iter().product::<usize>() {
+            return Err(BuildError::Shape {
+                name: name.to_string(),
+                got: t.shape.clone(),
+                want: want.clone(),
+            });
+        }
+        if t.data.iter().any(|v| !v.is_finite()) {
+            return Err(BuildError::NonFinite(name.to_string()));
+        }
+        Ok((t, want, self.id_base + idx as u64))
+    }
+
+    fn param<const D: usize>(
+        &self,
+        id: u64,
+        data: Vec<f32>,
+        shape: [usize; D],
+    ) -> Param<Tensor<D>> {
+        let t = Tensor::<D>::from_data(TensorData::new(data, shape), self.device);
+        let (_, value, mapper) = Param::from_tensor(t).consume();
+        Param::from_mapped_value(ParamId::from(id), value, mapper)
+    }
+
+    pub(crate) fn dense(&self, prefix: &str) -> Result<Dense, BuildError> {
+        self.dense_named(
+            &format!("{}{prefix}.weight", self.scope),
+            &format!("{}{prefix}.bias", self.scope),
+        )
+    }
+
+    pub(crate) fn dense_named(&self, w: &str, b: &str) -> Result<Dense, BuildError> {
+        let (wt, shape, wid) = self.get(w)?;
+        let (d_out, d_in) = (shape[0], shape[1]);
+        let (bt, _, bid) = self.get(b)?;
+        Ok(Dense {
+            weight: self.param(wid, transpose(&wt.data, d_out, d_in), [d_in, d_out]),
+            bias: self.param(bid, bt.data.clone(), [d_out]),
+        })
+    }
+
+    pub(crate) fn norm(&self, prefix: &str) -> Result<Norm, BuildError> {
+        let (g, shape, gid) = self.get(&format!("mixer.{prefix}.weight"))?;
+        let h = shape[0];
+        let (b, _, bid) = self.get(&format!("mixer.{prefix}.bias"))?;
+        Ok(Norm {
+            gamma: self.param(gid, g.data.clone(), [h]),
+            beta: self.param(bid, b.data.clone(), [h]),
+        })
+    }
+}

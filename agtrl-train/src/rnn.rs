@@ -21,8 +21,7 @@ use burn::tensor::activation::{relu, sigmoid, tanh};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::mixer::Src;
-use crate::model::{BuildError, Dense, NamedTensor, push_dense};
+use crate::model::{BuildError, Dense, NamedTensor, Src, push_dense};
 
 /// Metadata key of a recurrent agent's config in `model.safetensors`.
 pub const RNN_CONFIG_KEY: &str = "agtrl_rnn_agent";

@@ -1,5 +1,7 @@
 //! Run folders: `config.json`, `metrics.csv`, `checkpoint.safetensors`, the final
-//! `model.safetensors`, `calib.json`, `eval.json` and `curves.png`.
+//! `model.safetensors`, `calib.json`, `eval.json` and `curves.png`; the training loop that
+//! fills them ([`train`]: start or resume, update, checkpoint, final evaluation) and the
+//! evaluation of a finished run ([`eval`]).
 //!
 //! Every file is written atomically (temp file + rename). A checkpoint is one safetensors
 //! file: the model tensors (policy in PyTorch naming + `critic.*`), the optimiser state as a
@@ -22,6 +24,12 @@ pub use crate::metrics::{CSV_HEADER, MetricsRow, csv_row};
 use crate::model::{NamedTensor, PolicyConfig};
 use crate::store::{self, StoreError, write_atomic};
 use crate::training::{Checkpoint, Learner, TrainError, UpdateStats};
+
+mod driver;
+mod eval;
+
+pub use driver::train;
+pub use eval::{eval, load_run_actor, load_run_policy};
 
 /// File names inside a run folder.
 pub mod files {

@@ -24,41 +24,14 @@
 //! Tensors are named PyTorch-style (`mixer.*`, Linear weights `[out, in]`) so checkpoints
 //! hold them beside the policy's.
 
-use burn::module::{Module, Param, ParamId};
+use burn::module::Module;
 use burn::tensor::activation::{elu, relu};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::model::{
-    BuildError, Dense, EncoderLayer, Masks, NamedTensor, Norm, push_dense, push_norm, transpose,
-};
-
-/// Which mixer combines the agents' Q values.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum MixerKind {
-    /// QMIX monotonic hypernetwork mixer.
-    Qmix,
-    /// The paper's transformer mixer (Fig. 2), TransfQMIX-style.
-    #[default]
-    Transformer,
-    /// VDN (Sunehag et al. 2018): `Q_tot = Σ_i Q_i`, no parameters.
-    Vdn,
-}
-
-impl MixerKind {
-    /// Parses `qmix` / `transformer`; the error lists the valid names.
-    pub fn parse(s: &str) -> Result<Self, String> {
-        match s {
-            "qmix" => Ok(MixerKind::Qmix),
-            "transformer" => Ok(MixerKind::Transformer),
-            "vdn" => Ok(MixerKind::Vdn),
-            _ => Err(format!(
-                "unknown mixer `{s}`; valid: qmix, transformer, vdn"
-            )),
-        }
-    }
-}
+pub use crate::config::MixerKind;
+pub(crate) use crate::model::Src;
+use crate::model::{BuildError, Dense, EncoderLayer, Masks, NamedTensor, push_dense, push_norm};
 
 /// Sizes of a mixer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -398,79 +371,4 @@ fn push(out: &mut Vec<NamedTensor>, name: &str, d: &Dense) {
         &format!("mixer.{name}.bias"),
         d,
     );
-}
-
-/// Reads named tensors `{scope}{layer}.weight|bias` into burn layers with fixed
-/// parameter ids (`id_base + index` in `names` order).
-pub(crate) struct Src<'a> {
-    pub(crate) scope: &'static str,
-    pub(crate) tensors: &'a [NamedTensor],
-    pub(crate) names: &'a [(String, Vec<usize>)],
-    pub(crate) id_base: u64,
-    pub(crate) device: &'a Device,
-}
-
-impl Src<'_> {
-    fn get(&self, name: &str) -> Result<(&NamedTensor, &[usize], u64), BuildError> {
-        let idx = self
-            .names
-            .iter()
-            .position(|(n, _)| n == name)
-            .ok_or_else(|| BuildError::Missing(name.to_string()))?;
-        let want = &self.names[idx].1;
-        let t = self
-            .tensors
-            .iter()
-            .find(|t| t.name == name)
-            .ok_or_else(|| BuildError::Missing(name.to_string()))?;
-        if t.shape != *want || t.data.len() != want.iter().product::<usize>() {
-            return Err(BuildError::Shape {
-                name: name.to_string(),
-                got: t.shape.clone(),
-                want: want.clone(),
-            });
-        }
-        if t.data.iter().any(|v| !v.is_finite()) {
-            return Err(BuildError::NonFinite(name.to_string()));
-        }
-        Ok((t, want, self.id_base + idx as u64))
-    }
-
-    fn param<const D: usize>(
-        &self,
-        id: u64,
-        data: Vec<f32>,
-        shape: [usize; D],
-    ) -> Param<Tensor<D>> {
-        let t = Tensor::<D>::from_data(TensorData::new(data, shape), self.device);
-        let (_, value, mapper) = Param::from_tensor(t).consume();
-        Param::from_mapped_value(ParamId::from(id), value, mapper)
-    }
-
-    pub(crate) fn dense(&self, prefix: &str) -> Result<Dense, BuildError> {
-        self.dense_named(
-            &format!("{}{prefix}.weight", self.scope),
-            &format!("{}{prefix}.bias", self.scope),
-        )
-    }
-
-    pub(crate) fn dense_named(&self, w: &str, b: &str) -> Result<Dense, BuildError> {
-        let (wt, shape, wid) = self.get(w)?;
-        let (d_out, d_in) = (shape[0], shape[1]);
-        let (bt, _, bid) = self.get(b)?;
-        Ok(Dense {
-            weight: self.param(wid, transpose(&wt.data, d_out, d_in), [d_in, d_out]),
-            bias: self.param(bid, bt.data.clone(), [d_out]),
-        })
-    }
-
-    fn norm(&self, prefix: &str) -> Result<Norm, BuildError> {
-        let (g, shape, gid) = self.get(&format!("mixer.{prefix}.weight"))?;
-        let h = shape[0];
-        let (b, _, bid) = self.get(&format!("mixer.{prefix}.bias"))?;
-        Ok(Norm {
-            gamma: self.param(gid, g.data.clone(), [h]),
-            beta: self.param(bid, b.data.clone(), [h]),
-        })
-    }
 }
