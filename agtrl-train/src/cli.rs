@@ -1,7 +1,6 @@
-//! The `agtrl` command line: its flags (clap), how they become a
-//! [`TrainConfig`](crate::config::TrainConfig) (one `overrides!` declaration per config
-//! struct: a flag is declared and applied in one line), and the dispatch to the commands in
-//! [`crate::run`] (`train`, `eval`), [`crate::compare`], [`crate::summary`],
+//! The `agtrl` command line: its flags (clap), how they become a [`TrainConfig`] (one
+//! `overrides!` declaration per config struct: a flag is declared and applied in one line),
+//! and the dispatch to the commands in [`crate::run`] (`train`, `eval`), [`crate::compare`], [`crate::summary`],
 //! [`crate::study`] and [`crate::backend`]. The `agtrl` binary calls [`main`].
 
 use std::path::{Path, PathBuf};
