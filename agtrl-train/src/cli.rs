@@ -1,7 +1,8 @@
 //! The `agtrl` command line: its flags (clap), how they become a [`TrainConfig`] (one
 //! `overrides!` declaration per config struct: a flag is declared and applied in one line),
-//! and the dispatch to the commands in [`crate::run`] (`train`, `eval`), [`crate::compare`], [`crate::summary`],
-//! [`crate::study`] and [`crate::backend`]. The `agtrl` binary calls [`main`].
+//! and the dispatch to the commands in [`crate::run`] (`train`, `eval`), [`crate::compare`],
+//! [`crate::summary`], [`crate::study`] and [`crate::backend`]. The `agtrl` binary calls
+//! [`main`].
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
