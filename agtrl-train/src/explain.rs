@@ -15,8 +15,8 @@ use anyhow::{Context, bail};
 use burn::tensor::Tensor;
 
 use crate::data::{ObsBatch, StepReport, obs_tensors, to_vec};
-use crate::inference::{EpisodeSeeds, EvalOverrides, build_envs, load_run_policy};
-use crate::run;
+use crate::inference::{EpisodeSeeds, EvalOverrides, build_envs};
+use crate::run::{self, load_run_policy};
 
 /// Which columns of a row hold its relative position and its role flags, found by the
 /// environment's feature names (`dx`/`dy`, else `x`/`y`; `AG_IN`/`IS_AG` are the last two

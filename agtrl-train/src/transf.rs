@@ -34,22 +34,13 @@ use burn::tensor::activation::{elu, relu, softmax};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::mixer::Src;
+use crate::model::Src;
 use crate::model::{BuildError, Dense, EncoderLayer, NamedTensor, push_dense, push_norm};
 
 /// Metadata key of an entity agent's config in `model.safetensors`.
 pub const ENTITY_CONFIG_KEY: &str = "agtrl_entity_agent";
 
-/// Which output token feeds the Q head.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum QFrom {
-    /// The recurrent hidden token (TransfQMix).
-    #[default]
-    Hidden,
-    /// The agent's own entity token, row 0 (UPDeT's basic action group).
-    SelfToken,
-}
+pub use crate::config::QFrom;
 
 /// Sizes of the entity transformer agent.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
