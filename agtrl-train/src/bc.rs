@@ -91,7 +91,8 @@ impl Demos {
 
 /// The run's tag environment as an [`MpeEnv`] (the scripted teacher needs the world).
 pub fn tag_env(cfg: &TrainConfig) -> Result<MpeEnv, EnvError> {
-    if cfg.env != "tag" {
+    let family = agtrl_env::registry::training_defaults(&cfg.env).map(|d| d.family);
+    if family.ok() != Some(agtrl_env::registry::EnvFamily::Tag) {
         return Err(EnvError::InvalidParam {
             name: "warm_start",
             reason: format!(

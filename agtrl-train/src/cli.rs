@@ -451,6 +451,12 @@ impl TrainArgs {
         self.ppo.apply(&mut cfg.ppo);
         self.truncation.apply(&mut cfg.ppo);
         if cfg.algo.is_vd() {
+            if self.ppo.any() {
+                bail!(
+                    "PPO's flags (--rollout-len, --epochs, --minibatches, --ent-coef, --clip, --gae-lambda, --vf-coef, ...) cannot apply to --algo {}",
+                    cfg.algo
+                );
+            }
             if self.truncation.any() {
                 bail!(
                     "--truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"

@@ -356,7 +356,8 @@ pub fn run(
         anyhow::bail!("--episodes must be > 0");
     }
     let cfg = crate::run::load_config(run_dir)?;
-    if cfg.env.starts_with("smac:") {
+    let family = agtrl_env::registry::training_defaults(&cfg.env).map(|d| d.family);
+    if family.ok() == Some(agtrl_env::registry::EnvFamily::Smac) {
         return run_smac(run_dir, &cfg, episodes, seed0, smac, json);
     }
     if smac != SmacSetup::default() {

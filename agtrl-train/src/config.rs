@@ -538,10 +538,8 @@ impl BcConfig {
 
     /// Checks that the teacher teaches `env`; the message names both.
     pub fn check_env(&self, env: &str) -> Result<(), String> {
-        let ok = match self.teacher.as_str() {
-            "chase" => env == "tag",
-            _ => env.starts_with("smac:"),
-        };
+        let ok = agtrl_env::registry::training_defaults(env)
+            .is_ok_and(|d| d.teacher == Some(self.teacher.as_str()));
         if ok {
             Ok(())
         } else {

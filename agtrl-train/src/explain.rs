@@ -204,7 +204,7 @@ pub fn figures(run_dir: &Path, fig: &Figures, out: Option<&Path>) -> anyhow::Res
     }
     let path = dir.join(format!("comm-graph-agent{}.png", fig.agent));
     let title = format!(
-        "{}: agent {}'s graph, layer {} weights, relative positions (blue me, green allies, red {entity}s)",
+        "{}: agent {}'s graph, layer {} weights, relative positions (blue: me, green: allies, red: {entity} rows)",
         cfg.env, fig.agent, fig.layer
     );
     agtrl_study::figures::comm_graph(&mine, fig.layer, &title, &path)

@@ -959,9 +959,9 @@ impl Src<'_> {
     }
 
     pub(crate) fn norm(&self, prefix: &str) -> Result<Norm, BuildError> {
-        let (g, shape, gid) = self.get(&format!("mixer.{prefix}.weight"))?;
+        let (g, shape, gid) = self.get(&format!("{}{prefix}.weight", self.scope))?;
         let h = shape[0];
-        let (b, _, bid) = self.get(&format!("mixer.{prefix}.bias"))?;
+        let (b, _, bid) = self.get(&format!("{}{prefix}.bias", self.scope))?;
         Ok(Norm {
             gamma: self.param(gid, g.data.clone(), [h]),
             beta: self.param(bid, b.data.clone(), [h]),

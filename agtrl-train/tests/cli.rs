@@ -369,3 +369,36 @@ fn graph_perturbations_are_refused_for_the_no_graph_mlp() {
     assert!(r.status.success(), "{}", stderr(&r));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// PPO's flags on a value-decomposition run are an error, not silently ignored, and the
+/// refused run leaves no folder.
+#[test]
+fn ppo_flags_are_refused_for_value_decomposition() {
+    let dir = tmp("vd-ppo-flags");
+    for flag in [
+        ["--rollout-len", "25"],
+        ["--clip", "0.1"],
+        ["--epochs", "2"],
+    ] {
+        let r = agtrl(&[
+            "train",
+            "--env",
+            "spread",
+            "--algo",
+            "qmix",
+            "--steps",
+            "50",
+            "--out",
+            dir.to_str().unwrap(),
+            flag[0],
+            flag[1],
+        ]);
+        assert!(!r.status.success(), "{flag:?} accepted");
+        assert!(
+            stderr(&r).contains("cannot apply to --algo qmix"),
+            "{}",
+            stderr(&r)
+        );
+        assert!(!dir.exists(), "a refused run wrote a folder");
+    }
+}

@@ -127,6 +127,17 @@ pub fn make_smac_env(scenario: &str, opts: &EnvOptions) -> Result<crate::smac::S
     Ok(env)
 }
 
+/// The family an environment name belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnvFamily {
+    /// MPE Spread (`spread`).
+    Spread,
+    /// MPE Predator-Prey (`tag`).
+    Tag,
+    /// SMAC on SMAX rules (`smac:<scenario>`).
+    Smac,
+}
+
 /// What a trainer needs to know about an environment to train and report it the paper's
 /// way; [`training_defaults`] gives it by registry name. Keeping it here means a trainer
 /// holds no per-environment `if` and adding an environment touches this crate alone.
@@ -154,6 +165,12 @@ pub struct TrainingDefaults {
     /// What the non-agent rows of the entity view are, for labels: `landmark` (Spread),
     /// `entity` (Predator-Prey: prey and obstacles), `enemy` (SMAC).
     pub entity_name: &'static str,
+    /// Which family the name belongs to.
+    pub family: EnvFamily,
+    /// The scripted teacher a warm start (behaviour cloning) can imitate here: `chase`
+    /// (Predator-Prey's chase-nearest), `heuristic` (SMAX's heuristic on SMAC); none for
+    /// Spread.
+    pub teacher: Option<&'static str>,
 }
 
 /// The [`TrainingDefaults`] of the environment called `name` (`spread`, `tag`,
@@ -173,6 +190,8 @@ pub fn training_defaults(name: &str) -> Result<TrainingDefaults, EnvError> {
         steps: 1_000_000,
         tag_shaping: None,
         entity_name: "entity",
+        family: EnvFamily::Spread,
+        teacher: None,
     };
     match name {
         "spread" => Ok(TrainingDefaults {
@@ -185,12 +204,16 @@ pub fn training_defaults(name: &str) -> Result<TrainingDefaults, EnvError> {
             radius: 2.0,
             success_name: "capture rate",
             tag_shaping: Some(0.1),
+            family: EnvFamily::Tag,
+            teacher: Some("chase"),
             ..base
         }),
         _ if name.starts_with("smac:") => Ok(TrainingDefaults {
             radius: 15.0,
             success_name: "win rate",
             entity_name: "enemy",
+            family: EnvFamily::Smac,
+            teacher: Some("heuristic"),
             ..base
         }),
         _ => Err(EnvError::UnknownEnv {
