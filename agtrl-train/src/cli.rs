@@ -4,7 +4,7 @@
 //! [`crate::summary`], [`crate::study`] and [`crate::backend`]. The `agtrl` binary calls
 //! [`main`].
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::bail;
@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::bc::BcConfig;
 use crate::config::{Ablation, Algo, Handicap, PpoConfig, TrainConfig, Truncation, ViewConfig};
-use crate::run::{self, files};
+use crate::run;
 use crate::vd::VdConfig;
 
 /// Parses the process's arguments and runs the command; errors are printed to stderr.
@@ -609,7 +609,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             )
         }
         Cmd::Summary { runs, json } => crate::summary::print(&runs, json.as_deref()),
-        Cmd::Plot { run, out } => plot(&run, out.as_deref()),
+        Cmd::Plot { run, out } => run::plot(&run, out.as_deref()),
         Cmd::Explain {
             run,
             seed,
@@ -627,7 +627,10 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             },
             out.as_deref(),
         ),
-        Cmd::ReplayTrace { files } => replay_trace(&files),
+        Cmd::ReplayTrace { files } => {
+            agtrl_env::trace::replay_cli(&files).map_err(anyhow::Error::msg)?;
+            Ok(())
+        }
         Cmd::BenchBackend { iters, minibatch } => crate::backend::bench(iters, minibatch),
         Cmd::Stats { file } => crate::study::stats(&file),
         Cmd::Study(StudyCmd::Plan(a)) => crate::study::plan(&a.study, &a.runs),
@@ -675,60 +678,6 @@ fn print_dry_run(cfg: &TrainConfig) -> anyhow::Result<()> {
             c.central_params,
             c.central_flops
         );
-    }
-    Ok(())
-}
-
-/// `agtrl plot`.
-pub fn plot(run_dir: &Path, out: Option<&Path>) -> anyhow::Result<()> {
-    let rows = run::read_metrics(run_dir)?;
-    if rows.is_empty() {
-        bail!(
-            "{}: no metrics rows to plot",
-            run_dir.join(files::METRICS).display()
-        );
-    }
-    let out: PathBuf = out
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| run_dir.join(files::CURVES));
-    crate::plot::curves_to(&rows, &out, &run_dir.display().to_string())
-        .map_err(anyhow::Error::msg)?;
-    println!("wrote {}", out.display());
-    Ok(())
-}
-
-/// `agtrl replay-trace`: replays every file (folders expand to their `*.json`), mpe2 or
-/// SMAX by the file's header, prints the errors per field and file, fails when any file
-/// is malformed or deviates beyond its tolerances.
-pub fn replay_trace(paths: &[PathBuf]) -> anyhow::Result<()> {
-    let mut files = Vec::new();
-    for p in paths {
-        if p.is_dir() {
-            let v = agtrl_env::trace::json_files_in(p)?;
-            if v.is_empty() {
-                bail!("no .json traces in {}", p.display());
-            }
-            files.extend(v);
-        } else {
-            files.push(p.clone());
-        }
-    }
-    let mut failed = Vec::new();
-    for f in &files {
-        match agtrl_env::trace::replay_file(f).and_then(|r| {
-            println!("{r}");
-            r.check()
-        }) {
-            Ok(()) => {}
-            Err(e) => {
-                eprintln!("error: {e}");
-                failed.push(f.display().to_string());
-            }
-        }
-    }
-    println!("{} trace(s), {} failed", files.len(), failed.len());
-    if !failed.is_empty() {
-        bail!("{} trace(s) failed: {}", failed.len(), failed.join(", "));
     }
     Ok(())
 }

@@ -476,3 +476,19 @@ pub fn finish(dir: &Path, learner: &dyn Learner) -> Result<(), RunError> {
     write_atomic(&path, json.as_bytes())?;
     Ok(())
 }
+
+/// `agtrl plot`: the run's learning curves into `out` (default `RUN/curves.png`).
+pub fn plot(run_dir: &std::path::Path, out: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let rows = read_metrics(run_dir)?;
+    if rows.is_empty() {
+        anyhow::bail!(
+            "{}: no metrics rows to plot",
+            run_dir.join(files::METRICS).display()
+        );
+    }
+    let out = out.map_or_else(|| run_dir.join(files::CURVES), std::path::Path::to_path_buf);
+    crate::plot::curves_to(&rows, &out, &run_dir.display().to_string())
+        .map_err(anyhow::Error::msg)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}

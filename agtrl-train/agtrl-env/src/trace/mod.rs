@@ -109,3 +109,43 @@ pub fn json_files_in(dir: &Path) -> Result<Vec<PathBuf>, EnvError> {
     v.sort();
     Ok(v)
 }
+
+/// What `agtrl replay-trace` and `agtrl-replay-trace` do with their arguments: folders
+/// expand to their `*.json` files, every file is replayed and its report printed (failures
+/// to stderr), then a count line. `Ok(n)`: `n` files, all within their tolerances; `Err`
+/// names the failed files, or a folder with no trace in it (nothing is replayed then).
+pub fn replay_cli(paths: &[PathBuf]) -> Result<usize, String> {
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let v = json_files_in(p).map_err(|e| e.to_string())?;
+            if v.is_empty() {
+                return Err(format!("no .json traces in {}", p.display()));
+            }
+            files.extend(v);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    let mut failed = Vec::new();
+    for f in &files {
+        let r = replay_file(f).and_then(|r| {
+            println!("{r}");
+            r.check()
+        });
+        if let Err(e) = r {
+            eprintln!("error: {e}");
+            failed.push(f.display().to_string());
+        }
+    }
+    println!("{} trace(s), {} failed", files.len(), failed.len());
+    if failed.is_empty() {
+        Ok(files.len())
+    } else {
+        Err(format!(
+            "{} trace(s) failed: {}",
+            failed.len(),
+            failed.join(", ")
+        ))
+    }
+}
