@@ -356,13 +356,11 @@ pub fn attention_heatmap(
             .map_err(e)?;
         }
     }
-    for k in 0..n {
+    for (k, (label, kind)) in labels.iter().zip(&v.kinds).enumerate() {
         let x = left + cell * k as i32;
         root.draw_text(
-            &labels[k],
-            &("sans-serif", 12)
-                .into_font()
-                .color(&kind_colour(v.kinds[k])),
+            label,
+            &("sans-serif", 12).into_font().color(&kind_colour(*kind)),
             (x + 2, top - 16),
         )
         .map_err(e)?;
