@@ -109,6 +109,46 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Draw one greedy episode of each run, side by side on the same episode (the paper's
+    /// Fig. 9): every agent's path and the other bodies; writes OUT (PNG) and OUT's .json
+    /// (the positions).
+    Trajectories {
+        /// A run folder (repeat for panels side by side; any learner).
+        #[arg(long, required = true)]
+        run: Vec<PathBuf>,
+        /// A panel label per run (default: the run's algo).
+        #[arg(long)]
+        label: Vec<String>,
+        /// Evaluation seed: the episode is `agtrl eval --seed`'s episode 0.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The figure (PNG).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Measure each learner's cost on one environment (the paper's Table 6): train it in a
+    /// child process on one core (wall and CPU time, peak RSS), time its final model's
+    /// greedy inference, count parameters and FLOPs.
+    Cost {
+        /// Environment: spread, tag or smac:<scenario>.
+        #[arg(long)]
+        env: String,
+        /// Learners to measure (repeatable; default every learner).
+        #[arg(long, value_parser = Algo::parse)]
+        algo: Vec<Algo>,
+        /// Environment steps each learner trains.
+        #[arg(long, default_value_t = 50_000)]
+        steps: u64,
+        /// Team steps timed for inference.
+        #[arg(long, default_value_t = 500)]
+        iters: usize,
+        /// Folder for the measured runs (one per learner; must not hold them yet).
+        #[arg(long)]
+        out: PathBuf,
+        /// Write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Time the selected burn backend (forward at batch 1 / 48, a training step).
     BenchBackend {
         /// Forward iterations.
@@ -342,6 +382,21 @@ overrides! {
 }
 
 overrides! {
+    /// The AGTRL network's sizes (`--algo ppo`, `agtrl-vd`, `agtrl-qmix`; an error with a
+    /// baseline's agent).
+    struct ModelArgs { apply: TrainConfig } {
+        /// Width of the entity embedding and of every attention layer (the paper: 32).
+        hidden: usize => hidden,
+        /// Attention heads (the paper: 4; must divide --hidden).
+        heads: usize => heads,
+        /// Transformer layers (the paper: 2; the depth sweep varies it).
+        layers: usize => layers,
+        /// Width of each layer's feed-forward block (default 64).
+        ffn: usize => ffn,
+    }
+}
+
+overrides! {
     /// The behaviour-cloning warm start's settings (an error without `--warm-start`).
     struct BcArgs { apply: BcConfig } {
         /// Warm start: demonstration episodes.
@@ -393,6 +448,8 @@ struct TrainArgs {
     truncation: TruncationArgs,
     #[command(flatten)]
     view: ViewArgs,
+    #[command(flatten)]
+    model: ModelArgs,
     /// SMAC: one-hot enemy-index columns on enemy rows, so the policy can tell which
     /// attack action hits which enemy it sees (off by default).
     #[arg(long)]
@@ -474,6 +531,16 @@ impl TrainArgs {
         }
         self.view.apply(&mut cfg.view);
         self.run.apply(&mut cfg);
+        if self.model.any() && !cfg.algo.uses_agtrl_agent() {
+            bail!(
+                "--hidden/--heads/--layers/--ffn size the AGTRL network (--algo ppo, agtrl-vd, agtrl-qmix), not --algo {}'s agent",
+                cfg.algo
+            );
+        }
+        self.model.apply(&mut cfg);
+        cfg.policy(1, 1, 1)
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         cfg.smac_enemy_ids = self.smac_enemy_ids;
         if self.smac_opponent.is_some() {
             return Err(removed_smac_flag("--smac-opponent"));
@@ -627,6 +694,27 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             },
             out.as_deref(),
         ),
+        Cmd::Trajectories {
+            run,
+            label,
+            seed,
+            out,
+        } => crate::explain::trajectories(&run, &label, seed, &out),
+        Cmd::Cost {
+            env,
+            algo,
+            steps,
+            iters,
+            out,
+            json,
+        } => {
+            let algos = if algo.is_empty() {
+                Algo::ALL.iter().map(|&(a, _)| a).collect()
+            } else {
+                algo
+            };
+            crate::cost::cli(&env, &algos, steps, iters, &out, json.as_ref())
+        }
         Cmd::ReplayTrace { files } => {
             agtrl_env::trace::replay_cli(&files).map_err(anyhow::Error::msg)?;
             Ok(())

@@ -88,6 +88,12 @@ impl Algo {
     pub fn is_vd(self) -> bool {
         self != Algo::Ppo
     }
+
+    /// Whether the learner's agent is the AGTRL graph transformer (sized by
+    /// [`TrainConfig::hidden`], `heads`, `layers`, `ffn`).
+    pub fn uses_agtrl_agent(self) -> bool {
+        matches!(self, Algo::Ppo | Algo::AgtrlVd | Algo::AgtrlQmix)
+    }
 }
 
 impl std::fmt::Display for Algo {

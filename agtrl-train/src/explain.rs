@@ -1,6 +1,7 @@
 //! Inside a trained AGTRL policy: every layer's attention over each agent's rows along one
 //! greedy episode, for the paper's attention heatmap (Fig. 7) and communication-graph
-//! (Fig. 8) figures ([`agtrl_study::figures`]).
+//! (Fig. 8) figures ([`agtrl_study::figures`]); and what any trained policy does: the
+//! bodies' paths in one episode, policies side by side (Fig. 9, [`trajectories`]).
 //!
 //! The episode is evaluation episode 0 of the shared protocol
 //! ([`agtrl_env::eval::episode_seed`]`(seed, 0)`), played greedily as `agtrl eval` plays
@@ -13,9 +14,10 @@ use agtrl_env::MultiAgentEnv;
 use agtrl_study::figures::{AttentionView, RowKind};
 use anyhow::{Context, bail};
 use burn::tensor::Tensor;
+use serde::Serialize;
 
 use crate::data::{ObsBatch, StepReport, obs_tensors, to_vec};
-use crate::inference::{EpisodeSeeds, EvalOverrides, build_envs};
+use crate::inference::{EpisodeSeeds, EvalOverrides, build_envs, greedy};
 use crate::run::{self, load_run_policy};
 
 /// Which columns of a row hold its relative position and its role flags, found by the
@@ -81,21 +83,7 @@ pub fn record(run_dir: &Path, seed: u64, steps: &[usize]) -> anyhow::Result<Vec<
             }
         }
         let q = to_vec(policy.forward(o, allow));
-        let actions: Vec<usize> = (0..b)
-            .map(|i| {
-                let (qs, av) = (
-                    &q[i * d.actions..(i + 1) * d.actions],
-                    &obs.avail[i * d.actions..(i + 1) * d.actions],
-                );
-                (0..d.actions)
-                    .filter(|&k| av[k])
-                    .fold(None, |best: Option<usize>, k| match best {
-                        Some(j) if qs[j] >= qs[k] => Some(j),
-                        _ => Some(k),
-                    })
-                    .unwrap_or(0)
-            })
-            .collect();
+        let actions = greedy(&q, &obs.avail, b, d.actions);
         envs.step(&actions, &mut report)?;
         if envs.is_done(0) {
             break;
@@ -214,5 +202,138 @@ pub fn figures(run_dir: &Path, fig: &Figures, out: Option<&Path>) -> anyhow::Res
     std::fs::write(&path, serde_json::to_vec_pretty(&views)?)
         .with_context(|| format!("{}", path.display()))?;
     println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// One greedy episode of a run's final model: the bodies' positions at every step.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Trajectory {
+    /// The run folder.
+    pub run: String,
+    /// The panel label.
+    pub label: String,
+    /// The learner.
+    pub algo: String,
+    /// Mean per-agent return of the episode (as `agtrl eval` scores it).
+    pub mean_return: f64,
+    /// The environment's success metric for the episode (Spread: POL), if it has one.
+    pub success: Option<f64>,
+    /// Each controlled agent's position per step (step 0 = after the reset).
+    pub agents: Vec<Vec<[f32; 2]>>,
+    /// Every other body's positions per step and its kind.
+    pub others: Vec<(Vec<[f32; 2]>, String)>,
+}
+
+/// Plays evaluation episode 0 of `seed` ([`EpisodeSeeds::Derived`], as `agtrl eval --seed
+/// S` plays it) greedily with the run's final model — any learner's — and records where
+/// everything is at each step. Errors for an environment without a
+/// [`agtrl_env::Layout`].
+pub fn trajectory(run_dir: &Path, seed: u64, label: &str) -> anyhow::Result<Trajectory> {
+    let cfg = run::load_config(run_dir)?;
+    let mut envs = build_envs(&cfg, &EvalOverrides::default(), 1)
+        .context("cannot build the evaluation environment")?;
+    let device = crate::backend::device();
+    let mut actor = run::load_run_actor(run_dir, &envs.dims, &device)?;
+    let d = envs.dims;
+    envs.reset(0, EpisodeSeeds::Derived(seed).seed(0));
+    let layout = |envs: &crate::data::EnvBatch| -> anyhow::Result<agtrl_env::Layout> {
+        envs.env(0)
+            .context("no environment")?
+            .layout()
+            .with_context(|| format!("{} does not expose positions to draw", cfg.env))
+    };
+    let mut frames = vec![layout(&envs)?];
+    let mut obs = ObsBatch::default();
+    let mut report = StepReport::default();
+    while !envs.is_done(0) {
+        envs.observe(&mut obs)?;
+        let q = actor.q_values(&obs, &d, &device);
+        let actions = greedy(&q, &obs.avail, envs.batch(), d.actions);
+        envs.step(&actions, &mut report)?;
+        frames.push(layout(&envs)?);
+    }
+    let m = envs.env(0).context("no environment")?.episode_metrics();
+    let first = &frames[0];
+    Ok(Trajectory {
+        run: run_dir.display().to_string(),
+        label: label.to_string(),
+        algo: cfg.algo.to_string(),
+        mean_return: m.mean_agent_return(),
+        success: m.success(),
+        agents: (0..first.agents.len())
+            .map(|i| frames.iter().map(|f| f.agents[i]).collect())
+            .collect(),
+        others: (0..first.others.len())
+            .map(|i| {
+                (
+                    frames.iter().map(|f| f.others[i].0).collect(),
+                    first.others[i].1.to_string(),
+                )
+            })
+            .collect(),
+    })
+}
+
+/// `agtrl trajectories`: one panel per run (`labels[k]`, default the run's algo), every
+/// run on the same episode; writes `out` (PNG) and the positions beside it (`out` with
+/// the extension `json`).
+pub fn trajectories(
+    runs: &[std::path::PathBuf],
+    labels: &[String],
+    seed: u64,
+    out: &Path,
+) -> anyhow::Result<()> {
+    if runs.is_empty() {
+        bail!("--run needs at least one run folder");
+    }
+    if !labels.is_empty() && labels.len() != runs.len() {
+        bail!(
+            "{} --label for {} --run: give one per run or none",
+            labels.len(),
+            runs.len()
+        );
+    }
+    let mut env = None;
+    let mut all = Vec::new();
+    for (k, r) in runs.iter().enumerate() {
+        let cfg = run::load_config(r)?;
+        match &env {
+            None => env = Some(cfg.env.clone()),
+            Some(e) if *e != cfg.env => bail!(
+                "{} plays {} but the first run plays {e}: one episode needs one environment",
+                r.display(),
+                cfg.env
+            ),
+            Some(_) => {}
+        }
+        let label = labels
+            .get(k)
+            .cloned()
+            .unwrap_or_else(|| cfg.algo.to_string());
+        all.push(trajectory(r, seed, &label)?);
+    }
+    let panels: Vec<agtrl_study::figures::TrajectoryPanel> = all
+        .iter()
+        .map(|t| agtrl_study::figures::TrajectoryPanel {
+            title: match t.success {
+                Some(s) => format!("{}: return {:.2}, success {:.2}", t.label, t.mean_return, s),
+                None => format!("{}: return {:.2}", t.label, t.mean_return),
+            },
+            agents: t.agents.clone(),
+            others: t.others.clone(),
+        })
+        .collect();
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+    }
+    let title = format!(
+        "{}: evaluation episode 0 of seed {seed}",
+        env.unwrap_or_default()
+    );
+    agtrl_study::figures::trajectories(&panels, &title, out).map_err(anyhow::Error::msg)?;
+    let json = out.with_extension("json");
+    std::fs::write(&json, serde_json::to_string_pretty(&all)? + "\n")
+        .with_context(|| format!("{}", json.display()))?;
+    println!("wrote {} and {}", out.display(), json.display());
     Ok(())
 }

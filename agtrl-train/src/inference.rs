@@ -215,6 +215,26 @@ impl Actor {
     }
 }
 
+/// The greedy joint action: per agent `i < b`, the first action with the highest Q among
+/// its available ones (`q`, `avail`: `[b, actions]` row-major); 0 when none is available.
+pub fn greedy(q: &[f32], avail: &[bool], b: usize, actions: usize) -> Vec<usize> {
+    (0..b)
+        .map(|i| {
+            let (qs, av) = (
+                &q[i * actions..(i + 1) * actions],
+                &avail[i * actions..(i + 1) * actions],
+            );
+            let mut best = None;
+            for k in 0..actions {
+                if av[k] && best.is_none_or(|j: usize| qs[k] > qs[j]) {
+                    best = Some(k);
+                }
+            }
+            best.unwrap_or(0)
+        })
+        .collect()
+}
+
 /// Runs `episodes` greedy (argmax Q over available actions) episodes of `policy` on `envs`,
 /// episode k reset with [`agtrl_env::eval::episode_seed`]`(seed, k)`. Deterministic, and
 /// the same for any number of copies in `envs`.
@@ -269,20 +289,7 @@ pub fn evaluate_actor(
         envs.observe(&mut obs)?;
         let b = envs.batch();
         let q = actor.q_values(&obs, &d, device);
-        let mut actions = vec![0usize; b];
-        for (i, act) in actions.iter_mut().enumerate() {
-            let (qs, av) = (
-                &q[i * d.actions..(i + 1) * d.actions],
-                &obs.avail[i * d.actions..(i + 1) * d.actions],
-            );
-            let mut best = None;
-            for k in 0..d.actions {
-                if av[k] && best.is_none_or(|j: usize| qs[k] > qs[j]) {
-                    best = Some(k);
-                }
-            }
-            *act = best.unwrap_or(0);
-        }
+        let actions = greedy(&q, &obs.avail, b, d.actions);
         // Finished-but-inactive environments would error on step; keep them reset and
         // ignore their results.
         envs.step(&actions, &mut report)?;

@@ -14,7 +14,7 @@
 //!
 //! ```text
 //! cli                                                    flags, dispatch
-//! compare · summary · study · explain · run              commands: baselines, tables, studies, attention, run folders
+//! compare · summary · study · explain · cost · run       commands: baselines, tables, studies, figures, costs, run folders
 //! bc · vd · plot · metrics                               warm start, value decomposition, curves, metrics.csv
 //! training · inference · backend                         learner seam + PPO, actors + evaluation, device
 //! transf · config · rnn · replay · store · data · model  plain data and networks
@@ -47,6 +47,7 @@ pub mod bc;
 pub mod cli;
 pub mod compare;
 pub mod config;
+pub mod cost;
 pub mod data;
 pub mod explain;
 pub mod inference;

@@ -222,6 +222,16 @@ pub struct EntityStats {
     pub rows_cut: usize,
 }
 
+/// Where the bodies of an episode are, in world coordinates, for drawing (trajectory
+/// figures): the controlled agents in agent order, then everything else with its kind.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Layout {
+    /// Each controlled agent's position.
+    pub agents: Vec<[f32; 2]>,
+    /// Every other body: its position and what it is (`landmark`, `prey`, `obstacle`).
+    pub others: Vec<([f32; 2], &'static str)>,
+}
+
 /// A parallel multi-agent environment with discrete actions. Object safe: the CLI picks
 /// one at run time as `Box<dyn MultiAgentEnv + Send>` (see [`crate::make_env`]).
 pub trait MultiAgentEnv {
@@ -283,6 +293,12 @@ pub trait MultiAgentEnv {
 
     /// Metrics of the current episode so far (the finished one right after the last step).
     fn episode_metrics(&self) -> EpisodeMetrics;
+
+    /// The current positions, for drawing; `None` (the default) for an environment that
+    /// does not expose them.
+    fn layout(&self) -> Option<Layout> {
+        None
+    }
 
     /// A training curriculum's handicap, from the next [`reset`](Self::reset) on: `1.0` is
     /// the real task, a level in `(0, 1)` an easier version of it (SMAC: the enemies start
@@ -361,6 +377,9 @@ impl<T: MultiAgentEnv + ?Sized> MultiAgentEnv for Box<T> {
     }
     fn set_handicap(&mut self, level: f32) -> Result<(), EnvError> {
         (**self).set_handicap(level)
+    }
+    fn layout(&self) -> Option<Layout> {
+        (**self).layout()
     }
 }
 

@@ -42,7 +42,8 @@ pub mod vec_env;
 mod view_graph;
 
 pub use env::{
-    EntityStats, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepOutcome, StepStatus,
+    EntityStats, EnvSpec, EpisodeMetrics, Layout, MultiAgentEnv, ObsView, StepInfo, StepOutcome,
+    StepStatus,
 };
 pub use error::EnvError;
 pub use registry::{EnvOptions, make_env, make_mpe_env, make_smac_env};

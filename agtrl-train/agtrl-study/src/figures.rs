@@ -439,3 +439,101 @@ pub fn comm_graph(
     }
     root.present().map_err(e)
 }
+
+/// One panel of [`trajectories`]: one policy's episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrajectoryPanel {
+    /// The panel's caption (method, return).
+    pub title: String,
+    /// Each controlled agent's positions, one per step (step 0 first).
+    pub agents: Vec<Vec<[f32; 2]>>,
+    /// Every other body's positions per step and its kind (`landmark`, `prey`, ...).
+    pub others: Vec<(Vec<[f32; 2]>, String)>,
+}
+
+/// The paper's Fig. 9: each panel one policy's episode, every agent's path as a line in
+/// its own colour from a hollow start marker to a filled end marker, the other bodies as
+/// grey squares at their last position (moving ones, such as Tag's prey, with a dashed
+/// path). Every panel has the same axes, so the episodes compare directly.
+pub fn trajectories(panels: &[TrajectoryPanel], title: &str, out: &Path) -> Result<(), String> {
+    register_font()?;
+    if panels.is_empty() {
+        return Err("no episode to draw".into());
+    }
+    let all = panels.iter().flat_map(|p| {
+        p.agents
+            .iter()
+            .flatten()
+            .chain(p.others.iter().flat_map(|(path, _)| path))
+    });
+    let r = all
+        .flat_map(|p| [p[0].abs(), p[1].abs()])
+        .fold(0.0f32, f32::max)
+        .max(1e-3) as f64
+        * 1.1;
+    let side = 460u32;
+    let root = BitMapBackend::new(out, (side * panels.len() as u32, side + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    root.draw_text(
+        title,
+        &("sans-serif", 18).into_font().color(&BLACK),
+        (10, 8),
+    )
+    .map_err(e)?;
+    let body = root.margin(36, 0, 0, 0);
+    for (area, panel) in body.split_evenly((1, panels.len())).iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(24)
+            .y_label_area_size(32)
+            .build_cartesian_2d(-r..r, -r..r)
+            .map_err(e)?;
+        chart.configure_mesh().disable_mesh().draw().map_err(e)?;
+        let xy = |p: &[f32; 2]| (p[0] as f64, p[1] as f64);
+        let grey = RGBColor(110, 110, 110);
+        for (path, _) in &panel.others {
+            let moved = path
+                .windows(2)
+                .any(|w| (w[0][0] - w[1][0]).abs() + (w[0][1] - w[1][1]).abs() > 1e-6);
+            if moved {
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        path.iter().map(xy),
+                        4,
+                        3,
+                        grey.mix(0.7).stroke_width(1),
+                    ))
+                    .map_err(e)?;
+            }
+            if let Some(last) = path.last() {
+                let (x, y) = xy(last);
+                let d = r * 0.025;
+                chart
+                    .draw_series([Rectangle::new(
+                        [(x - d, y - d), (x + d, y + d)],
+                        grey.filled(),
+                    )])
+                    .map_err(e)?;
+            }
+        }
+        for (k, path) in panel.agents.iter().enumerate() {
+            let c = PALETTE[k % PALETTE.len()];
+            chart
+                .draw_series([PathElement::new(
+                    path.iter().map(xy).collect::<Vec<_>>(),
+                    c.stroke_width(2),
+                )])
+                .map_err(e)?;
+            if let (Some(a), Some(b)) = (path.first(), path.last()) {
+                chart
+                    .draw_series([
+                        Circle::new(xy(a), 6, c.stroke_width(2)),
+                        Circle::new(xy(b), 6, c.filled()),
+                    ])
+                    .map_err(e)?;
+            }
+        }
+    }
+    root.present().map_err(e)
+}

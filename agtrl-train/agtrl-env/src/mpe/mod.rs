@@ -646,6 +646,25 @@ impl MultiAgentEnv for MpeEnv {
         &self.spec
     }
 
+    /// The controlled agents (Spread's agents, Tag's predators), then Tag's prey and the
+    /// landmarks (Spread) or obstacles (Tag).
+    fn layout(&self) -> Option<crate::Layout> {
+        let xy = |b: &Body| [b.pos[0] as f32, b.pos[1] as f32];
+        let agents = self.world.agents();
+        let landmark = match self.scenario {
+            Scenario::Spread(_) => "landmark",
+            Scenario::Tag(_) => "obstacle",
+        };
+        Some(crate::Layout {
+            agents: agents[..self.n_ctrl].iter().map(xy).collect(),
+            others: agents[self.n_ctrl..]
+                .iter()
+                .map(|b| (xy(b), "prey"))
+                .chain(self.world.landmarks().iter().map(|b| (xy(b), landmark)))
+                .collect(),
+        })
+    }
+
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
         self.sample_initial_state();
