@@ -178,7 +178,7 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum StudyCmd {
-    /// Every run and evaluation of the study with its state (missing, partial, done).
+    /// Every run and evaluation of the study with its state (missing, partial, done, kept).
     Plan(StudyAt),
     /// Train or resume and evaluate what is missing.
     Run {
@@ -198,9 +198,6 @@ enum StudyCmd {
     Report {
         #[command(flatten)]
         at: StudyAt,
-        /// Results folder.
-        #[arg(long, default_value = "results")]
-        results: PathBuf,
         /// Regenerate from RESULTS/<study>/summaries.json alone (no run folders needed).
         #[arg(long)]
         from_summaries: bool,
@@ -214,6 +211,10 @@ struct StudyAt {
     /// Folder holding the studies' run folders (RUNS/<study>/<experiment>/seed-<s>).
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
+    /// Results folder (RESULTS/<study>/): the last report's summaries keep finished runs
+    /// whose folders are gone.
+    #[arg(long, default_value = "results")]
+    results: PathBuf,
 }
 
 /// A flag's value written into a config field: the value itself, or `Some(value)` for an
@@ -721,7 +722,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         }
         Cmd::BenchBackend { iters, minibatch } => crate::backend::bench(iters, minibatch),
         Cmd::Stats { file } => crate::study::stats(&file),
-        Cmd::Study(StudyCmd::Plan(a)) => crate::study::plan(&a.study, &a.runs),
+        Cmd::Study(StudyCmd::Plan(a)) => crate::study::plan(&a.study, &a.runs, &a.results),
         Cmd::Study(StudyCmd::Run {
             at,
             shard,
@@ -730,6 +731,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         }) => crate::study::run(
             &at.study,
             &at.runs,
+            &at.results,
             shard,
             time_limit_min,
             jobs,
@@ -742,11 +744,9 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 dispatch(cli.cmd).map_err(|e| format!("{e:#}"))
             },
         ),
-        Cmd::Study(StudyCmd::Report {
-            at,
-            results,
-            from_summaries,
-        }) => crate::study::report(&at.study, &at.runs, &results, from_summaries),
+        Cmd::Study(StudyCmd::Report { at, from_summaries }) => {
+            crate::study::report(&at.study, &at.runs, &at.results, from_summaries)
+        }
     }
 }
 

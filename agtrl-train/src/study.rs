@@ -20,10 +20,15 @@ pub fn stats(file: &Path) -> anyhow::Result<()> {
 }
 
 /// `agtrl study plan`: every run with its state and its evaluations' states.
-pub fn plan(study: &Path, runs: &Path) -> anyhow::Result<()> {
+pub fn plan(study: &Path, runs: &Path, results: &Path) -> anyhow::Result<()> {
     let s = Study::load(study)?;
     let plan = s.plan(runs)?;
-    let statuses: Vec<RunStatus> = plan.runs.iter().map(RunStatus::read).collect();
+    let kept = agtrl_study::report::kept(&s, &results.join(&s.name))?;
+    let statuses: Vec<RunStatus> = plan
+        .runs
+        .iter()
+        .map(|r| RunStatus::read_with(r, &kept))
+        .collect();
     print!("{}", render_status(&statuses));
     Ok(())
 }
@@ -33,6 +38,7 @@ pub fn plan(study: &Path, runs: &Path) -> anyhow::Result<()> {
 pub fn run(
     study: &Path,
     runs: &Path,
+    results: &Path,
     shard: Option<(usize, usize)>,
     time_limit_min: Option<f64>,
     jobs: usize,
@@ -49,12 +55,19 @@ pub fn run(
     let s = Study::load(study)?;
     let plan = s.plan(runs)?;
     let (k, n) = shard.unwrap_or((0, 1));
-    let mine = plan.shard(k, n)?;
+    let kept = agtrl_study::report::kept(&s, &results.join(&s.name))?;
+    let all = plan.shard(k, n)?;
+    let mine: Vec<_> = all
+        .iter()
+        .copied()
+        .filter(|r| !RunStatus::read_with(r, &kept).kept)
+        .collect();
     println!(
-        "study {}: shard {k}/{n} holds {} of {} runs",
+        "study {}: shard {k}/{n} holds {} of {} runs ({} kept from the last report)",
         s.name,
-        mine.len(),
-        plan.runs.len()
+        all.len(),
+        plan.runs.len(),
+        all.len() - mine.len()
     );
     let o = runner::run(
         &mine,
@@ -89,7 +102,8 @@ pub fn report(
     let summaries = if from_summaries {
         agtrl_study::report::read_summaries(&dir.join("summaries.json"))?
     } else {
-        agtrl_study::report::collect(&s, &s.plan(runs)?)?
+        let kept = agtrl_study::report::kept(&s, &dir)?;
+        agtrl_study::report::collect(&s, &s.plan(runs)?, &kept)?
     };
     for f in agtrl_study::report::write(&summaries, &dir)? {
         println!("wrote {}", f.display());

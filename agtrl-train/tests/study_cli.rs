@@ -158,6 +158,22 @@ fn tiny_study_plans_runs_in_shards_and_reports_the_same_bytes_twice() {
     }
     let md = String::from_utf8(first["table.md"].clone()).expect("utf-8");
     assert!(md.contains("| baseline | comm_dropout=0.4 | 2 |"), "{md}");
+
+    // The run folders are gone, the report's summaries are not: a new session (or machine
+    // sharing `results/`) finds every run kept, trains nothing, and reports the same bytes.
+    let plan = study(&["plan", "--results", res]);
+    assert!(
+        plan.contains("runs done 4/4, evaluations done 12/12") && plan.contains(" kept "),
+        "{plan}"
+    );
+    let o = study(&["run", "--results", res]);
+    assert!(
+        o.contains("(4 kept from the last report)") && o.contains("trained 0 run(s), wrote 0"),
+        "{o}"
+    );
+    assert!(!runs.exists(), "a kept run was trained again");
+    study(&["report", "--results", res]);
+    assert_eq!(first, files(&results.join("tiny")));
     let _ = std::fs::remove_dir_all(&tmp);
 }
 

@@ -1,8 +1,10 @@
 //! `agtrl study report`: tables and figures of a study, from the summaries of its runs.
 //!
 //! [`collect`] reads every finished run folder of a plan into [`Summaries`] (each run's
-//! evaluations and its learning curve, at most [`CURVE_POINTS`] points); [`write`] turns
-//! them into `results/<study>/`:
+//! evaluations and its learning curve, at most [`CURVE_POINTS`] points), and takes the
+//! runs whose folders are gone from the previous report's summaries ([`kept`]), so a study
+//! can be completed over several machines or sessions that share only `results/`;
+//! [`write`] turns them into `results/<study>/`:
 //!
 //! | file | content |
 //! |---|---|
@@ -22,7 +24,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::stats::{self, Input, Report};
-use crate::study::{Plan, State, Study, run_state};
+use crate::study::{Experiment, Plan, State, Study, ViewSpec, run_state};
 
 /// Most points of a learning curve kept in the summaries.
 pub const CURVE_POINTS: usize = 200;
@@ -112,6 +114,31 @@ pub struct ExperimentInfo {
     pub ablations: Vec<String>,
     /// Training steps.
     pub steps: u64,
+    /// `--agents`, if set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agents: Option<usize>,
+    /// The view options, if any is set.
+    #[serde(default, skip_serializing_if = "ViewSpec::is_default")]
+    pub view: ViewSpec,
+    /// Further `agtrl train` flags.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub train_args: Vec<String>,
+}
+
+impl ExperimentInfo {
+    /// What a summary records of `e`.
+    pub fn of(e: &Experiment) -> ExperimentInfo {
+        ExperimentInfo {
+            name: e.name.clone(),
+            env: e.env.clone(),
+            algo: e.algo.clone(),
+            ablations: e.ablations.clone(),
+            steps: e.steps,
+            agents: e.agents,
+            view: e.view.clone(),
+            train_args: e.train_args.clone(),
+        }
+    }
 }
 
 /// Everything the tables and figures are made from.
@@ -172,11 +199,48 @@ fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>, ReportError> {
         .collect())
 }
 
-/// Reads every finished run of `plan` (training done; evaluations that are done).
-pub fn collect(study: &Study, plan: &Plan) -> Result<Summaries, ReportError> {
+/// The runs of an earlier report (`results/<study>/summaries.json`, if there is one) that
+/// still describe `study`: the same evaluation episodes and seed, an experiment of the same
+/// name and settings, a seed of the study, and every condition of the study evaluated.
+/// These are *kept*: the run folder may be gone (another machine, a cleaned disk), and
+/// `agtrl study run` does not train them again. Errors only on an unreadable file.
+pub fn kept(study: &Study, results_dir: &Path) -> Result<Vec<RunSummary>, ReportError> {
+    let path = results_dir.join("summaries.json");
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let old = read_summaries(&path)?;
+    if old.eval_episodes != study.evaluation.episodes || old.eval_seed != study.evaluation.seed {
+        return Ok(Vec::new());
+    }
+    let conditions: Vec<String> = study.conditions().into_iter().map(|c| c.name).collect();
+    let same = |name: &str| {
+        let now = study.experiment(name).map(ExperimentInfo::of);
+        now.is_some() && old.experiments.iter().find(|e| e.name == name) == now.as_ref()
+    };
+    Ok(old
+        .runs
+        .into_iter()
+        .filter(|r| {
+            same(&r.experiment)
+                && study.seeds.contains(&r.seed)
+                && conditions.iter().all(|c| r.evals.contains_key(c))
+        })
+        .collect())
+}
+
+/// Reads every finished run of `plan` (training done; evaluations that are done); a run
+/// whose folder is not finished but which `kept` holds (see [`kept`]) comes from there.
+pub fn collect(study: &Study, plan: &Plan, kept: &[RunSummary]) -> Result<Summaries, ReportError> {
     let mut runs = Vec::new();
     for r in &plan.runs {
         if run_state(&r.dir) != State::Done {
+            if let Some(k) = kept
+                .iter()
+                .find(|k| k.experiment == r.experiment && k.seed == r.seed)
+            {
+                runs.push(k.clone());
+            }
             continue;
         }
         let mut evals = BTreeMap::new();
@@ -215,17 +279,7 @@ pub fn collect(study: &Study, plan: &Plan) -> Result<Summaries, ReportError> {
         eval_episodes: study.evaluation.episodes,
         eval_seed: study.evaluation.seed,
         seeds: study.seeds.clone(),
-        experiments: study
-            .experiments
-            .iter()
-            .map(|e| ExperimentInfo {
-                name: e.name.clone(),
-                env: e.env.clone(),
-                algo: e.algo.clone(),
-                ablations: e.ablations.clone(),
-                steps: e.steps,
-            })
-            .collect(),
+        experiments: study.experiments.iter().map(ExperimentInfo::of).collect(),
         conditions: study.conditions().into_iter().map(|c| c.name).collect(),
         runs,
     })

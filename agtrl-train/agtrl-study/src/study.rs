@@ -40,7 +40,11 @@
 //! **States**, read from the run folder: a run is `missing` (no `config.json`), `partial`
 //! (a run was started: `config.json`, maybe a checkpoint, but no final `model.safetensors`
 //! or fewer logged steps than `config.json`'s target) or `done`. An evaluation is
-//! `missing` (no file or not a finished evaluation) or `done`.
+//! `missing` (no file or not a finished evaluation) or `done`. A run whose folder is not
+//! complete is `kept` when the study's last report (`results/<study>/summaries.json`) holds
+//! it with every evaluation, for the same experiment settings and evaluation episodes
+//! ([`crate::report::kept`]): `agtrl study run` leaves it alone and the next report keeps
+//! it, so a study can be finished over several sessions or machines that share `results/`.
 //!
 //! ```
 //! use agtrl_study::study::Study;
@@ -125,6 +129,13 @@ pub struct ViewSpec {
     pub fov: Option<f32>,
     /// Training-time communication dropout.
     pub dropout: Option<f32>,
+}
+
+impl ViewSpec {
+    /// No option set.
+    pub fn is_default(&self) -> bool {
+        *self == ViewSpec::default()
+    }
 }
 
 /// One experiment: a training configuration run once per seed.
@@ -625,6 +636,9 @@ pub struct RunStatus {
     pub state: State,
     /// Each evaluation's state, in `run.evals` order.
     pub evals: Vec<State>,
+    /// The run's folder is not finished but the study's last report holds its complete
+    /// summary ([`crate::report::kept`]): nothing is left to do for it.
+    pub kept: bool,
 }
 
 impl RunStatus {
@@ -638,12 +652,28 @@ impl RunStatus {
                 .map(|e| eval_state(&run.dir.join(&e.file)))
                 .collect(),
             run: run.clone(),
+            kept: false,
         }
     }
 
-    /// Training done and every evaluation done.
-    pub fn complete(&self) -> bool {
+    /// [`Self::read`], with `kept` set when `kept` holds the run and its folder is not
+    /// complete.
+    pub fn read_with(run: &PlannedRun, kept: &[crate::report::RunSummary]) -> RunStatus {
+        let mut s = Self::read(run);
+        s.kept = !s.folder_complete()
+            && kept
+                .iter()
+                .any(|k| k.experiment == run.experiment && k.seed == run.seed);
+        s
+    }
+
+    fn folder_complete(&self) -> bool {
         self.state == State::Done && self.evals.iter().all(|s| *s == State::Done)
+    }
+
+    /// Nothing left to do: training and every evaluation done, or the run is kept.
+    pub fn complete(&self) -> bool {
+        self.kept || self.folder_complete()
     }
 }
 
@@ -655,8 +685,12 @@ pub fn render_status(statuses: &[RunStatus]) -> String {
     );
     let (mut runs_done, mut evals_done, mut evals_all) = (0, 0, 0);
     for s in statuses {
-        let done = s.evals.iter().filter(|e| **e == State::Done).count();
-        runs_done += usize::from(s.state == State::Done);
+        let done = if s.kept {
+            s.evals.len()
+        } else {
+            s.evals.iter().filter(|e| **e == State::Done).count()
+        };
+        runs_done += usize::from(s.kept || s.state == State::Done);
         evals_done += done;
         evals_all += s.evals.len();
         let missing: Vec<&str> = s
@@ -664,7 +698,7 @@ pub fn render_status(statuses: &[RunStatus]) -> String {
             .evals
             .iter()
             .zip(&s.evals)
-            .filter(|(_, st)| **st != State::Done)
+            .filter(|(_, st)| !s.kept && **st != State::Done)
             .map(|(e, _)| e.condition.name.as_str())
             .collect();
         let detail = if missing.is_empty() {
@@ -672,12 +706,13 @@ pub fn render_status(statuses: &[RunStatus]) -> String {
         } else {
             format!(" missing: {}", missing.join(" "))
         };
+        let state = if s.kept { "kept" } else { s.state.name() };
         out.push_str(&format!(
             "{:>5}  {:<24} {:>6}  {:<8} {:>3}/{:<3}{}  {}\n",
             s.run.index,
             s.run.experiment,
             s.run.seed,
-            s.state.name(),
+            state,
             done,
             s.evals.len(),
             detail,

@@ -159,10 +159,10 @@ fn report_is_the_same_bytes_every_time_and_from_its_summaries_alone() {
     copy_dir(&fixture().join("runs"), &runs);
     let st = study();
     let plan = st.plan(&runs).expect("plan");
-    let s = report::collect(&st, &plan).expect("collect");
+    let s = report::collect(&st, &plan, &[]).expect("collect");
     let (a, b, c) = (t.path().join("a"), t.path().join("b"), t.path().join("c"));
     report::write(&s, &a).expect("first");
-    report::write(&report::collect(&st, &plan).expect("again"), &b).expect("second");
+    report::write(&report::collect(&st, &plan, &[]).expect("again"), &b).expect("second");
     // From the kept summaries alone, the run folders gone.
     std::fs::remove_dir_all(&runs).expect("rm");
     let kept: Summaries = report::read_summaries(&a.join("summaries.json")).expect("read");
@@ -407,5 +407,90 @@ fn runner_stops_at_the_time_limit_and_reports_failures() {
         o.failures[0].1.contains("without finishing"),
         "{:?}",
         o.failures
+    );
+}
+
+#[test]
+fn a_report_keeps_finished_runs_whose_folders_are_gone() {
+    let t = tempfile::tempdir().expect("tmp");
+    let runs = t.path().join("runs");
+    copy_dir(&fixture().join("runs"), &runs);
+    let st = study();
+    let plan = st.plan(&runs).expect("plan");
+    let first = report::collect(&st, &plan, &[]).expect("collect");
+    let results = t.path().join("results").join(&st.name);
+    report::write(&first, &results).expect("write");
+
+    // The folders are gone (another session, another machine): the complete runs are kept.
+    std::fs::remove_dir_all(&runs).expect("rm");
+    let kept = report::kept(&st, &results).expect("kept");
+    let ids: Vec<(String, u64)> = kept
+        .iter()
+        .map(|r| (r.experiment.clone(), r.seed))
+        .collect();
+    // agtrl seed 2 lacks `drop_edges=1`: not kept (it must be evaluated again).
+    assert_eq!(
+        ids,
+        [
+            ("agtrl".to_string(), 1),
+            ("mlp".to_string(), 1),
+            ("mlp".to_string(), 2)
+        ]
+    );
+    let statuses: Vec<RunStatus> = plan
+        .runs
+        .iter()
+        .map(|r| RunStatus::read_with(r, &kept))
+        .collect();
+    let complete: Vec<(String, u64)> = statuses
+        .iter()
+        .filter(|s| s.complete())
+        .map(|s| (s.run.experiment.clone(), s.run.seed))
+        .collect();
+    assert_eq!(complete, ids);
+    assert!(statuses.iter().all(|s| s.kept == s.complete()));
+    let table = render_status(&statuses);
+    assert_eq!(table.matches(" kept ").count(), 3, "{table}");
+    assert!(table.contains("runs done 3/6"), "{table}");
+
+    // The next report, from no folder at all, is the same bytes for the kept runs.
+    let again = report::collect(&st, &plan, &kept).expect("collect kept");
+    let mut want = first.clone();
+    want.runs
+        .retain(|r| ids.contains(&(r.experiment.clone(), r.seed)));
+    assert_eq!(again, want);
+    let (a, b) = (t.path().join("a"), t.path().join("b"));
+    report::write(&want, &a).expect("a");
+    report::write(&again, &b).expect("b");
+    assert_eq!(files(&a), files(&b));
+
+    // A changed experiment or evaluation invalidates what was kept of it.
+    let text = std::fs::read_to_string(fixture().join("fake.toml")).expect("toml");
+    let changed = Study::parse("fake", &text.replacen("steps = 100", "steps = 200", 1))
+        .expect("changed steps");
+    let k = report::kept(&changed, &results).expect("kept");
+    assert!(k.iter().all(|r| r.experiment == "mlp"), "{k:?}");
+    let changed = Study::parse("fake", &text.replace("episodes = 10", "episodes = 20"))
+        .expect("changed episodes");
+    assert!(report::kept(&changed, &results).expect("kept").is_empty());
+    let changed = Study::parse(
+        "fake",
+        &text.replace(
+            "train_args = [\"--n-envs\", \"2\"]",
+            "train_args = [\"--n-envs\", \"4\"]",
+        ),
+    )
+    .expect("changed args");
+    assert!(
+        report::kept(&changed, &results)
+            .expect("kept")
+            .iter()
+            .all(|r| r.experiment == "mlp")
+    );
+    // No earlier report: nothing kept.
+    assert!(
+        report::kept(&st, &t.path().join("nowhere"))
+            .expect("kept")
+            .is_empty()
     );
 }
