@@ -352,6 +352,9 @@ overrides! {
         train_steps_per_update: usize => train_steps_per_update,
         /// VD: per-parameter gradient-norm clip (0 = off).
         max_grad_norm: f64 => max_grad_norm,
+        /// VD: standardise the team reward in the TD targets with running batch statistics
+        /// (EPyMARL's `standardise_rewards`).
+        standardise_rewards: bool => standardise_rewards,
     }
 }
 

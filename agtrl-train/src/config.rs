@@ -664,6 +664,9 @@ pub struct VdConfig {
     pub head_gain: f32,
     /// Refuse replay buffers whose padded episodes would need more bytes than this.
     pub max_buffer_bytes: u64,
+    /// Standardise the team reward in the TD targets with running statistics of the sampled
+    /// batches, `(r − mean) / std` (EPyMARL's `standardise_rewards`; off by default).
+    pub standardise_rewards: bool,
 }
 
 impl Default for VdConfig {
@@ -700,6 +703,7 @@ impl Default for VdConfig {
             entity_q: QFrom::Hidden,
             head_gain: 1.0,
             max_buffer_bytes: 8 << 30,
+            standardise_rewards: false,
         }
     }
 }

@@ -28,7 +28,13 @@ fn ok(o: &Output) -> String {
 }
 
 fn tiny_run(algo: &str) {
-    let base = std::env::temp_dir().join(format!("agtrl-vd-{algo}-{}", std::process::id()));
+    tiny_run_with(algo, &[]);
+}
+
+/// [`tiny_run`] with further `agtrl train` flags; returns the final model's bytes.
+fn tiny_run_with(algo: &str, flags: &[&'static str]) -> Vec<u8> {
+    let tag = flags.concat().replace('-', "");
+    let base = std::env::temp_dir().join(format!("agtrl-vd-{algo}{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let args = |extra: &[&'static str]| -> Vec<&'static str> {
         let mut v = vec![
@@ -56,6 +62,7 @@ fn tiny_run(algo: &str) {
             "2",
         ];
         v.extend_from_slice(extra);
+        v.extend_from_slice(flags);
         v
     };
     let (a, c) = (base.join("a"), base.join("c"));
@@ -100,7 +107,9 @@ fn tiny_run(algo: &str) {
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert_eq!(r["episodes"], 4, "{algo}");
     assert!(r["mean_return"].as_f64().unwrap().is_finite(), "{algo}");
+    let model = std::fs::read(a.join("model.safetensors")).unwrap();
     let _ = std::fs::remove_dir_all(&base);
+    model
 }
 
 #[test]
@@ -278,4 +287,13 @@ fn dry_run_prints_every_learner() {
     );
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("agtrl-vd"));
+}
+
+#[test]
+fn standardised_rewards_resume_exactly_and_change_the_learning() {
+    // The running reward statistics are part of the checkpoint: stopped and resumed, the
+    // run is the uninterrupted one (checked inside); and the targets really change.
+    let on = tiny_run_with("qmix", &["--standardise-rewards", "true"]);
+    let off = tiny_run_with("qmix", &["--standardise-rewards", "false"]);
+    assert_ne!(on, off, "--standardise-rewards had no effect");
 }

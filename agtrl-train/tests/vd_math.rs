@@ -251,3 +251,31 @@ fn global_gradient_clip_scales_all_parameters_together() {
     let gw = agtrl_train::data::to_vec(grads.get::<2>(d.weight.id).expect("weight grad"));
     close(&gw, &[3.0, 4.0], "unclipped weight grad");
 }
+
+/// EPyMARL's reward standardisation (OpenAI baselines' `RunningMeanStd`), worked by hand:
+/// from the prior (count 1e-4, mean 0, var 1), the batch [1, 2, 3] (mean 2, population
+/// variance 2/3) gives count 3.0001, mean 6/3.0001 and
+/// var (1e-4 + 2 + 4 · 1e-4 · 3 / 3.0001) / 3.0001.
+#[test]
+fn reward_standardisation_merges_batches_as_running_mean_std() {
+    use agtrl_train::vd::RewardStats;
+    let mut s = RewardStats::default();
+    s.update(&[1.0, 2.0, 3.0]);
+    let tot = 3.0001f64;
+    assert!((s.count - tot).abs() < 1e-12);
+    assert!((s.mean - 6.0 / tot).abs() < 1e-12);
+    let var = (1e-4 + 2.0 + 4.0 * 1e-4 * 3.0 / tot) / tot;
+    assert!((s.var - var).abs() < 1e-12, "{} vs {var}", s.var);
+    // A second batch merges as if both had come at once (up to the pseudo-count).
+    s.update(&[5.0]);
+    let all = [1.0f64, 2.0, 3.0, 5.0];
+    let m = all.iter().sum::<f64>() / 4.0;
+    let v = all.iter().map(|x| (x - m).powi(2)).sum::<f64>() / 4.0;
+    assert!((s.mean - m).abs() < 1e-4 && (s.var - v).abs() < 1e-3);
+    let z = s.standardise(5.0);
+    assert!((f64::from(z) - (5.0 - s.mean) / (s.var + 1e-8).sqrt()).abs() < 1e-6);
+    // Empty batches change nothing.
+    let before = s;
+    s.update(&[]);
+    assert_eq!(s, before);
+}

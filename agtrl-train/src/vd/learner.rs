@@ -250,6 +250,59 @@ pub struct VdState {
     /// agent).
     #[serde(default)]
     pub hidden: Vec<f32>,
+    /// Running statistics of the sampled team rewards (`standardise_rewards`).
+    #[serde(default)]
+    pub reward_stats: RewardStats,
+}
+
+/// Running mean and variance of a stream of batches, merged with the parallel update of
+/// OpenAI baselines' `RunningMeanStd` (EPyMARL's reward standardisation): it starts at
+/// mean 0, variance 1 with a pseudo-count of 1e-4.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RewardStats {
+    /// Values seen (plus the 1e-4 pseudo-count).
+    pub count: f64,
+    /// Their mean.
+    pub mean: f64,
+    /// Their (population) variance.
+    pub var: f64,
+}
+
+impl Default for RewardStats {
+    fn default() -> Self {
+        RewardStats {
+            count: 1e-4,
+            mean: 0.0,
+            var: 1.0,
+        }
+    }
+}
+
+impl RewardStats {
+    /// Merges a batch of values (population mean and variance of the batch).
+    pub fn update(&mut self, batch: &[f32]) {
+        if batch.is_empty() {
+            return;
+        }
+        let bc = batch.len() as f64;
+        let bm = batch.iter().map(|&x| f64::from(x)).sum::<f64>() / bc;
+        let bv = batch
+            .iter()
+            .map(|&x| (f64::from(x) - bm).powi(2))
+            .sum::<f64>()
+            / bc;
+        let delta = bm - self.mean;
+        let tot = self.count + bc;
+        let m2 = self.var * self.count + bv * bc + delta * delta * self.count * bc / tot;
+        self.mean += delta * bc / tot;
+        self.var = m2 / tot;
+        self.count = tot;
+    }
+
+    /// `(x − mean) / sqrt(var)` (with 1e-8 under the root).
+    pub fn standardise(&self, x: f32) -> f32 {
+        ((f64::from(x) - self.mean) / (self.var + 1e-8).sqrt()) as f32
+    }
 }
 
 /// One recorded observation for int8 calibration: rows `[R][D]`, allow `[R][R]`.
@@ -483,6 +536,7 @@ impl Vd {
             train_rng: SplitMix::new(seed ^ 0x1405_7B7E_F767_814F).next_u64(),
             episodes: vec![1; envs.len()],
             hidden: vec![0.0; envs.batch() * recurrent_hidden(&cfg)],
+            reward_stats: RewardStats::default(),
         };
         let optim = make_optim(&cfg);
         let mut vd = Self::assemble(cfg, policy_cfg, envs, seed, (model, target, optim), state)?;
@@ -944,6 +998,19 @@ impl Vd {
         let tt = l + 1;
         let bsz = self.cfg.batch_episodes;
         let eps = self.buffer.sample(bsz, rng)?;
+        if self.cfg.standardise_rewards {
+            let real: Vec<f32> = eps
+                .iter()
+                .flat_map(|e| {
+                    e.reward
+                        .iter()
+                        .zip(&e.filled)
+                        .filter(|(_, f)| **f)
+                        .map(|(r, _)| *r)
+                })
+                .collect();
+            self.state.reward_stats.update(&real);
+        }
         let mb = bsz * tt * n;
         let kind = self.mixer_cfg.kind;
         let (qplex, transf) = (kind == MixerKind::Qplex, kind == MixerKind::Transfqmix);
@@ -1069,8 +1136,16 @@ impl Vd {
         let mut mask = Vec::with_capacity(bsz * l);
         for (bi, e) in eps.iter().enumerate() {
             let v_next = &qtot_next[bi * l..(bi + 1) * l];
+            let standardised: Vec<f32>;
+            let reward = if self.cfg.standardise_rewards {
+                let st = self.state.reward_stats;
+                standardised = e.reward.iter().map(|&x| st.standardise(x)).collect();
+                &standardised
+            } else {
+                &e.reward
+            };
             y.extend(lambda_returns(
-                &e.reward,
+                reward,
                 &e.terminated,
                 &e.filled,
                 v_next,

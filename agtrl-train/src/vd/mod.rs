@@ -79,7 +79,9 @@ pub use crate::transf;
 
 use anyhow::Context;
 
-pub use learner::{Vd, VdModel, VdState, agent_forward, clip_global_norm, lambda_returns};
+pub use learner::{
+    RewardStats, Vd, VdModel, VdState, agent_forward, clip_global_norm, lambda_returns,
+};
 pub use mixer::{Mixer, MixerConfig, MixerKind, Qmix, TransformerMixer};
 pub use replay::{Episode, EpisodeBuffer, EpisodeShape, ReplayError};
 pub use rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig};
