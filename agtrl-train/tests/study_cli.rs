@@ -159,7 +159,7 @@ fn tiny_study_plans_runs_in_shards_and_reports_the_same_bytes_twice() {
     let md = String::from_utf8(first["table.md"].clone()).expect("utf-8");
     assert!(md.contains("| baseline | comm_dropout=0.4 | 2 |"), "{md}");
 
-    // The run folders are gone, the report's summaries are not: a new session (or machine
+    // The run folders are gone, the report's summaries are not: a fresh checkout (or a machine
     // sharing `results/`) finds every run kept, trains nothing, and reports the same bytes.
     let plan = study(&["plan", "--results", res]);
     assert!(

@@ -3,7 +3,7 @@
 //! [`collect`] reads every finished run folder of a plan into [`Summaries`] (each run's
 //! evaluations and its learning curve, at most [`CURVE_POINTS`] points), and takes the
 //! runs whose folders are gone from the previous report's summaries ([`kept`]), so a study
-//! can be completed over several machines or sessions that share only `results/`;
+//! can be completed over several machines or checkouts that share only `results/`;
 //! [`write`] turns them into `results/<study>/`:
 //!
 //! | file | content |

@@ -44,7 +44,7 @@
 //! complete is `kept` when the study's last report (`results/<study>/summaries.json`) holds
 //! it with every evaluation, for the same experiment settings and evaluation episodes
 //! ([`crate::report::kept`]): `agtrl study run` leaves it alone and the next report keeps
-//! it, so a study can be finished over several sessions or machines that share `results/`.
+//! it, so a study can be finished over several checkouts or machines that share `results/`.
 //!
 //! ```
 //! use agtrl_study::study::Study;

@@ -421,7 +421,7 @@ fn a_report_keeps_finished_runs_whose_folders_are_gone() {
     let results = t.path().join("results").join(&st.name);
     report::write(&first, &results).expect("write");
 
-    // The folders are gone (another session, another machine): the complete runs are kept.
+    // The folders are gone (a fresh checkout, another machine): the complete runs are kept.
     std::fs::remove_dir_all(&runs).expect("rm");
     let kept = report::kept(&st, &results).expect("kept");
     let ids: Vec<(String, u64)> = kept
