@@ -30,5 +30,7 @@ pub mod features;
 pub mod policy;
 
 pub use env::{MAX_AGENTS, MAX_ENEMY_IDS, SMAC_RADIUS, SmacEnv};
-pub use features::{ENTITY_FEAT_DIM, ENTITY_FEATURES};
+pub use features::{
+    ENTITY_FEAT_DIM, ENTITY_FEATURES, MAX_ENTITY_FEAT_DIM, entity_feat_dim, entity_feature_names,
+};
 pub use policy::{HeuristicPolicy, RandomPolicy, SmacPolicy, WinStats, evaluate};

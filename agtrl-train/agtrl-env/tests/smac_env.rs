@@ -25,6 +25,10 @@ fn sizes_are_smax_sizes() {
         ("6h_vs_8z", 6, 13, 179, 168),
         ("27m_vs_30m", 27, 35, 738, 684),
         ("3m", 3, 8, 75, 72),
+        // agtrl's extensions: corridor on SMAX's formulas; MMM2 has a medivac, so 7 type
+        // bits (14·21 + 11, 13·22) and 5 + 12 actions.
+        ("corridor", 6, 29, 387, 360),
+        ("MMM2", 10, 17, 305, 286),
     ];
     for (name, n, a, obs, state) in table {
         let s = env(name).spec().clone();
@@ -64,17 +68,23 @@ fn every_map_builds_and_plays() {
         "smacv2_20_units",
         "8m_vs_9m",
         "5s10z",
+        "MMM2",
+        "corridor",
     ] {
         assert!(names.contains(&want), "{want} missing");
     }
     for m in &MAPS {
-        assert_eq!(m.extension, ["8m_vs_9m", "5s10z"].contains(&m.name));
+        assert_eq!(
+            m.extension,
+            ["8m_vs_9m", "5s10z", "MMM2", "corridor"].contains(&m.name)
+        );
         let mut e = env(m.name);
         let s = evaluate(&mut e, &mut RandomPolicy::new(3), 2, 5).unwrap();
         assert_eq!(s.episodes, 2, "{}", m.name);
         assert!(s.mean_steps >= 1.0 && s.mean_steps <= 101.0, "{}", m.name);
     }
-    let e = SmacEnv::new("MMM2").unwrap_err();
+    // SMAC's MMM (without the 2) is not a map here.
+    let e = SmacEnv::new("MMM").unwrap_err();
     assert!(matches!(e, EnvError::UnknownScenario { .. }));
     assert!(e.to_string().contains("3s5z_vs_3s6z"), "{e}");
 }

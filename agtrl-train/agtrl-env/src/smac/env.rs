@@ -35,7 +35,9 @@ use agtrl_core::graph::{CommGraph, GraphConfig, heading_from_velocity};
 use agtrl_core::obs::{FLAG_COLUMNS, MAX_ROWS, ObsBuilder, RoleFlags};
 use agtrl_core::rng::Rng;
 
-use super::features::{ENTITY_FEAT_DIM, ENTITY_FEATURES, entity_row_into, visible};
+use super::features::{
+    MAX_ENTITY_FEAT_DIM, entity_feat_dim, entity_feature_names, entity_row_into, visible,
+};
 use crate::env::{check_actions, check_handicap, check_len};
 use crate::smax::heuristic::{Heuristic, HeuristicState, nth_set_bit};
 use crate::smax::maps::SmaxMap;
@@ -84,7 +86,7 @@ pub struct SmacEnv {
 }
 
 fn agent_names(types: &[UnitType]) -> Vec<String> {
-    let mut counts = [0usize; crate::smax::N_UNIT_TYPES];
+    let mut counts = [0usize; crate::smax::MAX_UNIT_TYPES];
     types
         .iter()
         .map(|t| {
@@ -107,7 +109,7 @@ impl SmacEnv {
     pub fn with_config(name: &str, config: SmaxConfig) -> Result<Self, EnvError> {
         let map = SmaxMap::by_name(name)?;
         let allies = map.allies();
-        let world = Smax::new(config, &allies, &map.enemies())?;
+        let world = Smax::with_terrain(config, &allies, &map.enemies(), map.terrain)?;
         let n = world.n_allies();
         if n > MAX_AGENTS {
             return Err(EnvError::InvalidParam {
@@ -123,8 +125,8 @@ impl SmacEnv {
             n_actions: world.n_ally_actions(),
             obs_dim: world.obs_size(),
             state_dim: world.world_state_size(),
-            base_feat_dim: ENTITY_FEAT_DIM,
-            feature_names: ENTITY_FEATURES.iter().map(|s| s.to_string()).collect(),
+            base_feat_dim: entity_feat_dim(world.type_bits()),
+            feature_names: entity_feature_names(world.type_bits()),
             feat_dim: 0,
             max_rows: 0,
             n_entities: world.n_units(),
@@ -186,7 +188,7 @@ impl SmacEnv {
     }
 
     /// Switch the enemy-id columns of the entity view on or off (module docs): with them,
-    /// `base_feat_dim` = [`ENTITY_FEAT_DIM`] + `n_enemies` and the extra columns are named
+    /// `base_feat_dim` = [`entity_feat_dim`] + `n_enemies` and the extra columns are named
     /// `enemy_0`, `enemy_1`, ... More than [`MAX_ENEMY_IDS`] enemies is
     /// [`EnvError::InvalidParam`] (nothing changes).
     pub fn set_enemy_ids(&mut self, on: bool) -> Result<(), EnvError> {
@@ -198,7 +200,7 @@ impl SmacEnv {
             });
         }
         self.enemy_ids = on;
-        let mut names: Vec<String> = ENTITY_FEATURES.iter().map(|s| s.to_string()).collect();
+        let mut names = entity_feature_names(self.world.type_bits());
         if on {
             names.extend((0..ne).map(|j| format!("enemy_{j}")));
         }
@@ -305,7 +307,7 @@ impl MultiAgentEnv for SmacEnv {
             .enumerate()
         {
             self.world.obs_into(na + e, &mut self.obs);
-            let d = self.enemy.act(&self.obs, st, |vis, count| {
+            let d = self.enemy.act(e, &self.obs, st, |vis, count| {
                 nth_set_bit(vis, rng.below(count))
             });
             *a = d.action;
@@ -415,8 +417,9 @@ impl MultiAgentEnv for SmacEnv {
             edges: graph.edge_count(),
             rows_cut: 0,
         };
-        let mut feat_buf = [0.0f32; ENTITY_FEAT_DIM + MAX_ENEMY_IDS];
+        let mut feat_buf = [0.0f32; MAX_ENTITY_FEAT_DIM + MAX_ENEMY_IDS];
         let feat = &mut feat_buf[..self.spec.base_feat_dim];
+        let id_at = entity_feat_dim(world.type_bits());
         let ids = self.enemy_ids;
         for (i, (rows_i, allow_i)) in rows
             .chunks_exact_mut(r * f)
@@ -443,7 +446,7 @@ impl MultiAgentEnv for SmacEnv {
                     if visible(world, i, e) {
                         entity_row_into(world, i, e, feat);
                         if ids {
-                            feat[ENTITY_FEAT_DIM + e - n] = 1.0;
+                            feat[id_at + e - n] = 1.0;
                         }
                         b.push_entity(s.pos[e], feat).map_err(view_error)?;
                     }

@@ -10,21 +10,41 @@
 //! | `health` | health / the type's maximum |
 //! | `cooldown` | weapon cooldown / the type's base cooldown, clipped to [0, 1] |
 //! | `enemy` | 1 on enemy rows |
-//! | `attackable` | 1 on an enemy row when the observer's attack on it is available now |
-//! | `marine` … `hydralisk` | one-hot unit type (SMAX's six types) |
+//! | `attackable` | 1 when the observer's target action on the entity is available now: an attack on an enemy, or, for a medivac observer, a heal of a teammate |
+//! | `marine` … `hydralisk` | one-hot unit type (SMAX's six types; on a map with a medivac a seventh column `medivac` follows) |
 //! | `move_x`, `move_y` | the entity's last movement vector (unit length, or 0) |
 //! | `attacking` | 1 when the entity's last action was an attack |
 //!
-//! After these the environment may append enemy-id columns (see
+//! A map with a medivac has [`MAX_ENTITY_FEAT_DIM`] columns, the others
+//! [`ENTITY_FEAT_DIM`] ([`entity_feat_dim`]). After these the environment may append enemy-id columns (see
 //! [`SmacEnv::set_enemy_ids`](super::SmacEnv::set_enemy_ids)), and agtrl-core's builder
 //! appends the role flags AG_IN (self row) and IS_AG (self and teammate rows).
 
-use crate::smax::{N_MOVE_ACTIONS, N_UNIT_TYPES, Smax};
+use crate::smax::{MAX_UNIT_TYPES, N_MOVE_ACTIONS, N_UNIT_TYPES, Smax};
 
-/// Columns of one entity row, without enemy ids and role flags.
+/// Columns of one entity row, without enemy ids and role flags, on a map without a
+/// medivac.
 pub const ENTITY_FEAT_DIM: usize = 7 + N_UNIT_TYPES + 3;
+/// Columns of one entity row on a map with a medivac (one more type bit).
+pub const MAX_ENTITY_FEAT_DIM: usize = 7 + MAX_UNIT_TYPES + 3;
 
-/// Names of the [`ENTITY_FEAT_DIM`] columns.
+/// Columns of one entity row in a world with `type_bits` type bits
+/// ([`Smax::type_bits`]).
+pub fn entity_feat_dim(type_bits: usize) -> usize {
+    7 + type_bits + 3
+}
+
+/// Names of the columns in a world with `type_bits` type bits: [`ENTITY_FEATURES`],
+/// with `medivac` after `hydralisk` when there are 7.
+pub fn entity_feature_names(type_bits: usize) -> Vec<String> {
+    let mut names: Vec<String> = ENTITY_FEATURES.iter().map(|s| s.to_string()).collect();
+    if type_bits > N_UNIT_TYPES {
+        names.insert(7 + N_UNIT_TYPES, "medivac".into());
+    }
+    names
+}
+
+/// Names of the [`ENTITY_FEAT_DIM`] columns of a map without a medivac.
 pub const ENTITY_FEATURES: [&str; ENTITY_FEAT_DIM] = [
     "dx",
     "dy",
@@ -54,7 +74,7 @@ pub(crate) fn visible(world: &Smax, observer: usize, unit: usize) -> bool {
     s.alive[observer] && s.alive[unit] && (dx * dx + dy * dy).sqrt() < sight
 }
 
-/// Write the row of `unit` as seen by ally `observer` ([`ENTITY_FEAT_DIM`] floats).
+/// Write the row of `unit` as seen by ally `observer` ([`entity_feat_dim`] floats).
 pub(crate) fn entity_row_into(world: &Smax, observer: usize, unit: usize, out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = 0.0);
     let s = world.state();
@@ -70,9 +90,9 @@ pub(crate) fn entity_row_into(world: &Smax, observer: usize, unit: usize, out: &
     out[4] = (s.cooldown[unit] / u.weapon_cooldown[tu]).clamp(0.0, 1.0);
     let enemy = unit >= world.n_allies();
     out[5] = f32::from(u8::from(enemy));
-    out[6] = f32::from(u8::from(enemy && world.in_attack_range(observer, unit)));
+    out[6] = f32::from(u8::from(world.can_target(observer, unit)));
     out[7 + tu] = 1.0;
-    let k = 7 + N_UNIT_TYPES;
+    let k = 7 + world.type_bits();
     out[k] = s.prev_move[unit][0];
     out[k + 1] = s.prev_move[unit][1];
     out[k + 2] = f32::from(u8::from(s.prev_attack[unit] >= N_MOVE_ACTIONS));

@@ -59,7 +59,7 @@ impl SmacPolicy for HeuristicPolicy {
         let rng = &mut self.rng;
         for (i, (a, st)) in actions.iter_mut().zip(&mut self.states).enumerate() {
             world.obs_into(i, &mut self.obs);
-            let d = h.act(&self.obs, st, |vis, count| {
+            let d = h.act(i, &self.obs, st, |vis, count| {
                 nth_set_bit(vis, rng.below(count))
             });
             // A dead unit's heuristic may pick a move; SMAX allows only stop then.

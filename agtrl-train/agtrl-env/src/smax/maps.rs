@@ -11,16 +11,59 @@
 //!   and `UniformUnitTypeDistribution` (every ally type uniform over the six types, the
 //!   enemies copy them).
 //!
-//! The agtrl extensions are marked [`SmaxMap::extension`]: `8m_vs_9m` and `5s10z` are
-//! unit mixes of SMAC maps that JaxMARL does not list, on SMAX's rules and placement.
-//! SMAC's `MMM2` (a healing medivac) and `corridor` (walls and a choke point) are not
-//! provided: SMAX has neither healers nor terrain.
+//! The agtrl extensions are marked [`SmaxMap::extension`], all on SMAX's rules and
+//! placement:
+//! * `8m_vs_9m` and `5s10z`: unit mixes of SMAC maps that JaxMARL does not list;
+//! * `MMM2`: SMAC's 2 marauders, 7 marines, 1 medivac against 3 marauders, 8 marines,
+//!   1 medivac, in SMAC's unit order (the medivac is the last agent), with agtrl's medivac ([`super::units`]: a flying healer whose target
+//!   actions heal its own team) and SC2's rule that marauders cannot hit flying units;
+//! * `corridor`: SMAC's 6 zealots against 24 zerglings on a map with terrain
+//!   ([`super::terrain`]): a wall across the map at x ∈ [12, 20] with one gap, the
+//!   corridor, at y ∈ [6, 9] ([`CORRIDOR_WALLS`]), so the allies' side (x < 12) and the
+//!   enemies' side (x > 20) connect only through a passage 3 wide and 8 long, well off
+//!   the straight line between the spawns:
+//!
+//! ```text
+//!  y 32 +------------+--------+------------+
+//!       |            |########|            |
+//!       |  allies    |########|  enemies   |
+//!    16 |   (8,16)   |########|  (24,16)   |
+//!       |            |########|            |
+//!     9 |        W * ========== * E        |   corridor, y 6..9
+//!     6 |            |########|            |
+//!     0 +------------+--------+------------+
+//!       0           12       20           32 x
+//! ```
+//!
+//!   `W` (11, 7.5) and `E` (21, 7.5) are the waypoints the heuristic routes through.
 
 use agtrl_core::rng::Rng;
 
 use super::SmaxConfig;
-use super::units::UnitType::{self, Hydralisk, Marine, Stalker, Zealot};
+use super::terrain::{Terrain, Wall};
+use super::units::UnitType::{
+    self, Hydralisk, Marauder, Marine, Medivac, Stalker, Zealot, Zergling,
+};
 use crate::EnvError;
+
+/// The `corridor` map's walls: everything in x ∈ [12, 20] except y ∈ [6, 9].
+pub const CORRIDOR_WALLS: [Wall; 2] = [
+    Wall {
+        x0: 12.0,
+        y0: 0.0,
+        x1: 20.0,
+        y1: 6.0,
+    },
+    Wall {
+        x0: 12.0,
+        y0: 9.0,
+        x1: 20.0,
+        y1: 32.0,
+    },
+];
+
+/// The `corridor` map's waypoints: the corridor's west and east mouths, on its axis.
+pub const CORRIDOR_WAYPOINTS: [[f32; 2]; 2] = [[11.0, 7.5], [21.0, 7.5]];
 
 /// One army: unit types with counts, in unit order.
 pub type Army = &'static [(UnitType, usize)];
@@ -38,6 +81,8 @@ pub struct SmaxMap {
     pub smacv2: bool,
     /// Not in JaxMARL's map list: an agtrl addition on SMAX rules.
     pub extension: bool,
+    /// Walls and waypoints ([`Terrain::NONE`] on every map but `corridor`).
+    pub terrain: Terrain,
 }
 
 const fn map(name: &'static str, allies: Army, enemies: Army) -> SmaxMap {
@@ -47,6 +92,7 @@ const fn map(name: &'static str, allies: Army, enemies: Army) -> SmaxMap {
         enemies,
         smacv2: false,
         extension: false,
+        terrain: Terrain::NONE,
     }
 }
 
@@ -57,6 +103,7 @@ const fn generator(name: &'static str, n: &'static [(UnitType, usize)]) -> SmaxM
         enemies: n,
         smacv2: true,
         extension: false,
+        terrain: Terrain::NONE,
     }
 }
 
@@ -67,11 +114,12 @@ const fn extension(name: &'static str, allies: Army, enemies: Army) -> SmaxMap {
         enemies,
         smacv2: false,
         extension: true,
+        terrain: Terrain::NONE,
     }
 }
 
 /// Every scenario: JaxMARL's, then agtrl's extensions.
-pub const MAPS: [SmaxMap; 16] = [
+pub const MAPS: [SmaxMap; 18] = [
     map("3m", &[(Marine, 3)], &[(Marine, 3)]),
     map(
         "2s3z",
@@ -104,6 +152,18 @@ pub const MAPS: [SmaxMap; 16] = [
         &[(Stalker, 5), (Zealot, 10)],
         &[(Stalker, 5), (Zealot, 10)],
     ),
+    extension(
+        "MMM2",
+        &[(Marauder, 2), (Marine, 7), (Medivac, 1)],
+        &[(Marauder, 3), (Marine, 8), (Medivac, 1)],
+    ),
+    SmaxMap {
+        terrain: Terrain {
+            walls: &CORRIDOR_WALLS,
+            waypoints: &CORRIDOR_WAYPOINTS,
+        },
+        ..extension("corridor", &[(Zealot, 6)], &[(Zergling, 24)])
+    },
 ];
 
 /// Comma-separated list of the map names.

@@ -27,11 +27,13 @@
 
 pub mod heuristic;
 pub mod maps;
+pub mod terrain;
 pub mod units;
 
 use agtrl_core::rng::Rng;
 
-pub use units::{N_UNIT_TYPES, SMAX_UNITS, UnitTable, UnitType};
+pub use terrain::{Terrain, Wall};
+pub use units::{MAX_UNIT_TYPES, N_UNIT_TYPES, SMAX_UNITS, UnitTable, UnitType};
 
 use crate::EnvError;
 
@@ -39,11 +41,14 @@ use crate::EnvError;
 pub const N_MOVE_ACTIONS: usize = 5;
 /// The stop action (also what a dead unit may do).
 pub const STOP: usize = 4;
-/// Values per other-unit block of an observation (`unit_features`).
+/// Values per other-unit block of an observation (`unit_features`) on a map without a
+/// medivac: 7 + 6 type bits ([`Smax::unit_features`] gives a world's width).
 pub const UNIT_FEATURES: usize = 13;
-/// Values of the own block of an observation (`own_features`).
+/// Values of the own block of an observation (`own_features`) on a map without a
+/// medivac: 4 + 6 type bits ([`Smax::own_features`]).
 pub const OWN_FEATURES: usize = 10;
-/// Values per unit in the world state, before the team and type lists.
+/// Values per unit in the world state, before the team and type lists, on a map
+/// without a medivac: 4 + 6 type bits ([`Smax::state_features`]).
 pub const STATE_FEATURES: usize = 10;
 
 /// Up to this many units, XLA's CPU code computes the push-apart distance as
@@ -199,6 +204,15 @@ pub struct Smax {
     config: SmaxConfig,
     n_allies: usize,
     n_enemies: usize,
+    /// Walls and waypoints (none on SMAX's maps).
+    terrain: Terrain,
+    /// One-hot type bits per unit in observations and state: 6, or 7 with a medivac.
+    type_bits: usize,
+    /// Target actions per unit of each team (allies, enemies): the other team's size, or
+    /// the larger of both teams when the team has a healer.
+    n_targets: [usize; 2],
+    /// Some unit heals.
+    healers: bool,
     state: State,
     /// Per-unit positions after the move / the push-apart (scratch).
     next_pos: Vec<[f32; 2]>,
@@ -218,14 +232,26 @@ pub struct Smax {
 }
 
 impl Smax {
-    /// A world with these teams (`allies` then `enemies`, in unit order), every unit at
-    /// the origin with full health; call [`Smax::reset`] or [`Smax::set_state`] next.
-    /// Empty teams are [`EnvError::InvalidParam`].
+    /// A world with these teams (`allies` then `enemies`, in unit order) and no terrain,
+    /// every unit at the origin with full health; call [`Smax::reset`] or
+    /// [`Smax::set_state`] next. Empty teams are [`EnvError::InvalidParam`].
     pub fn new(
         config: SmaxConfig,
         allies: &[UnitType],
         enemies: &[UnitType],
     ) -> Result<Self, EnvError> {
+        Self::with_terrain(config, allies, enemies, Terrain::NONE)
+    }
+
+    /// [`Smax::new`] with walls ([`terrain`]); an invalid terrain is
+    /// [`EnvError::InvalidParam`].
+    pub fn with_terrain(
+        config: SmaxConfig,
+        allies: &[UnitType],
+        enemies: &[UnitType],
+        terrain: Terrain,
+    ) -> Result<Self, EnvError> {
+        terrain.validate()?;
         if allies.is_empty() || enemies.is_empty() {
             return Err(EnvError::InvalidParam {
                 name: "teams",
@@ -246,6 +272,24 @@ impl Smax {
         }
         let n = allies.len() + enemies.len();
         let types: Vec<UnitType> = allies.iter().chain(enemies).copied().collect();
+        let type_bits = if types.iter().any(|t| t.index() >= N_UNIT_TYPES) {
+            MAX_UNIT_TYPES
+        } else {
+            N_UNIT_TYPES
+        };
+        let heals = |team: &[UnitType]| team.iter().any(|&t| config.units.is_healer(t));
+        let n_targets = [
+            if heals(allies) {
+                enemies.len().max(allies.len())
+            } else {
+                enemies.len()
+            },
+            if heals(enemies) {
+                allies.len().max(enemies.len())
+            } else {
+                allies.len()
+            },
+        ];
         let health = types
             .iter()
             .map(|t| config.units.health[t.index()])
@@ -264,6 +308,10 @@ impl Smax {
             config,
             n_allies: allies.len(),
             n_enemies: enemies.len(),
+            terrain,
+            type_bits,
+            n_targets,
+            healers: heals(allies) || heals(enemies),
             state,
             next_pos: vec![[0.0; 2]; n],
             damage: vec![0.0; n],
@@ -297,14 +345,37 @@ impl Smax {
     pub fn state(&self) -> &State {
         &self.state
     }
-
-    /// Discrete actions of an ally: 5 + number of enemies.
-    pub fn n_ally_actions(&self) -> usize {
-        N_MOVE_ACTIONS + self.n_enemies
+    /// The walls ([`Terrain::NONE`] on SMAX's maps).
+    pub fn terrain(&self) -> &Terrain {
+        &self.terrain
     }
-    /// Discrete actions of an enemy: 5 + number of allies.
+    /// One-hot type bits in observations and the world state: [`N_UNIT_TYPES`] (6), or
+    /// [`MAX_UNIT_TYPES`] (7) when a unit is a medivac.
+    pub fn type_bits(&self) -> usize {
+        self.type_bits
+    }
+    /// Values per other-unit block of an observation: 7 + [`Smax::type_bits`].
+    pub fn unit_features(&self) -> usize {
+        UNIT_FEATURES - N_UNIT_TYPES + self.type_bits
+    }
+    /// Values of the own block of an observation: 4 + [`Smax::type_bits`].
+    pub fn own_features(&self) -> usize {
+        OWN_FEATURES - N_UNIT_TYPES + self.type_bits
+    }
+    /// Values per unit in the world state: 4 + [`Smax::type_bits`].
+    pub fn state_features(&self) -> usize {
+        STATE_FEATURES - N_UNIT_TYPES + self.type_bits
+    }
+
+    /// Discrete actions of an ally: 5 + number of enemies (5 + the larger team when the
+    /// allies have a healer, whose target actions name allies).
+    pub fn n_ally_actions(&self) -> usize {
+        N_MOVE_ACTIONS + self.n_targets[0]
+    }
+    /// Discrete actions of an enemy: 5 + number of allies (5 + the larger team when the
+    /// enemies have a healer).
     pub fn n_enemy_actions(&self) -> usize {
-        N_MOVE_ACTIONS + self.n_allies
+        N_MOVE_ACTIONS + self.n_targets[1]
     }
     /// Discrete actions of unit `i`.
     pub fn n_actions_of(&self, i: usize) -> usize {
@@ -314,13 +385,14 @@ impl Smax {
             self.n_enemy_actions()
         }
     }
-    /// Length of one unit's observation: 13·(n − 1) + 10.
+    /// Length of one unit's observation: 13·(n − 1) + 10 (14·(n − 1) + 11 with a
+    /// medivac).
     pub fn obs_size(&self) -> usize {
-        UNIT_FEATURES * (self.n_units() - 1) + OWN_FEATURES
+        self.unit_features() * (self.n_units() - 1) + self.own_features()
     }
-    /// Length of the world state: 10·n + 2n (teams, types).
+    /// Length of the world state: 10·n + 2n (teams, types); 11·n + 2n with a medivac.
     pub fn world_state_size(&self) -> usize {
-        (STATE_FEATURES + 2) * self.n_units()
+        (self.state_features() + 2) * self.n_units()
     }
 
     /// Replace the state (for replays). The unit count and types must match.
@@ -483,13 +555,17 @@ impl Smax {
     }
 
     /// SMAX's `compute_reward` for the allies: `|Σ_enemies Δhealth/maxhp| · f32(1/ne)`
-    /// plus the bonus on a won battle.
+    /// plus the bonus on a won battle. A healed enemy's Δ is taken as 0 when it is
+    /// positive (agtrl's rule for healers: the enemies' healing never pays the allies,
+    /// which `|Σ Δ|` alone would do); without healers every Δ is ≤ 0 and this is SMAX's
+    /// sum to the bit.
     fn reward(&self, won: bool) -> f32 {
         let s = &self.state;
         let mut sum = 0.0f32;
         for j in self.n_allies..self.n_units() {
-            sum += (s.health[j] - self.health_before[j])
+            let d = (s.health[j] - self.health_before[j])
                 / self.config.units.health[s.types[j].index()];
+            sum += if self.healers { d.min(0.0) } else { d };
         }
         let inv = 1.0f32 / self.n_enemies as f32;
         let bonus = if won {
@@ -500,14 +576,49 @@ impl Smax {
         sum.abs() * inv + bonus
     }
 
-    /// The unit that attack action `action` (≥ 5) of unit `i` targets: allies count
-    /// enemies in order, enemies count allies in reverse.
-    pub fn attack_target(&self, i: usize, action: usize) -> usize {
-        let k = action - N_MOVE_ACTIONS;
-        if i < self.n_allies {
-            self.n_allies + k
+    /// The unit that target action `action` of unit `i` names, `None` for a move or
+    /// stop, or past the end of the team it counts: allies count enemies in order,
+    /// enemies count allies in reverse (SMAX); a healer counts its own team, an ally
+    /// healer in order (`5 + k` is ally k, as in SMAC), an enemy healer in reverse.
+    pub fn target_of(&self, i: usize, action: usize) -> Option<usize> {
+        let k = action.checked_sub(N_MOVE_ACTIONS)?;
+        let (na, ne, n) = (self.n_allies, self.n_enemies, self.n_units());
+        let healer = self.config.units.is_healer(self.state.types[i]);
+        match (i < na, healer) {
+            (true, false) => (k < ne).then(|| na + k),
+            (false, false) => (k < na).then(|| na - 1 - k),
+            (true, true) => (k < na).then_some(k),
+            (false, true) => (k < ne).then(|| n - 1 - k),
+        }
+    }
+
+    /// Whether healer `i` may heal unit `j`: another living ground unit of its team,
+    /// damaged (below its type's maximum health), closer than i's range (the heal
+    /// range). The cooldown is not part of it (as for shots in SMAX's mask).
+    pub fn can_heal(&self, i: usize, j: usize) -> bool {
+        let s = &self.state;
+        let u = &self.config.units;
+        let tj = s.types[j];
+        u.is_healer(s.types[i])
+            && i != j
+            && (i < self.n_allies) == (j < self.n_allies)
+            && !u.air[tj.index()]
+            && s.health[j] < u.health[tj.index()]
+            && self.in_attack_range(i, j)
+    }
+
+    /// Whether `i`'s target action on `j` is available now: a heal ([`Smax::can_heal`])
+    /// for a healer, else `j` is in the other team, in range and hittable (flying
+    /// targets need an anti-air weapon).
+    pub fn can_target(&self, i: usize, j: usize) -> bool {
+        let u = &self.config.units;
+        let s = &self.state;
+        if u.is_healer(s.types[i]) {
+            self.can_heal(i, j)
         } else {
-            self.n_allies - 1 - k
+            (i < self.n_allies) != (j < self.n_allies)
+                && u.can_hit(s.types[i], s.types[j])
+                && self.in_attack_range(i, j)
         }
     }
 
@@ -529,58 +640,74 @@ impl Smax {
         let cfg = self.config;
         let n = self.n_units();
         assert!(movement.len() == n && attack.len() == n);
-        let s = &mut self.state;
         let tps = cfg.time_per_step;
-        // 1. Move and clamp onto the map (from the tick-start positions).
+        let u = &cfg.units;
+        let walls = !self.terrain.is_empty();
+        // 1. Move and clamp onto the map (from the tick-start positions); ground units
+        //    slide along walls ([`terrain`]).
         for i in 0..n {
+            let s = &self.state;
             let p = s.pos[i];
+            let ti = s.types[i].index();
             self.next_pos[i] = if s.alive[i] {
-                let v = cfg.units.velocity[s.types[i].index()];
+                let v = u.velocity[ti];
                 let m = movement[i];
-                [
+                let to = [
                     (p[0] + (m[0] * v) * tps).min(cfg.map_width).max(0.0),
                     (p[1] + (m[1] * v) * tps).min(cfg.map_height).max(0.0),
-                ]
+                ];
+                if walls && !u.air[ti] {
+                    self.terrain.slide(p, to, u.radius[ti])
+                } else {
+                    to
+                }
             } else {
                 p
             };
         }
-        // 2. Shots, from the tick-start positions and cooldowns.
+        // 2. Shots and heals, from the tick-start positions, health and cooldowns.
         self.damage.iter_mut().for_each(|d| *d = 0.0);
         for i in 0..n {
             let a = attack[i];
-            let ti = s.types[i].index();
-            let target = if a < N_MOVE_ACTIONS {
-                i
-            } else {
-                let k = a - N_MOVE_ACTIONS;
-                if i < self.n_allies {
-                    self.n_allies + k
-                } else {
-                    self.n_allies - 1 - k
-                }
-            };
+            let ti = self.state.types[i].index();
+            let target = self.target_of(i, a).unwrap_or(i);
+            let s = &self.state;
             let (pi, pt) = (s.pos[i], s.pos[target]);
+            let healer = u.heal[ti] > 0.0;
             let valid = target != i
-                && norm(pi[0] - pt[0], pi[1] - pt[1]) < cfg.units.attack_range[ti]
+                && norm(pi[0] - pt[0], pi[1] - pt[1]) < u.attack_range[ti]
                 && s.alive[i]
                 && s.alive[target]
-                && s.cooldown[i] <= 0.0;
-            if valid {
-                self.damage[target] -= cfg.units.attack[ti];
+                && s.cooldown[i] <= 0.0
+                && if healer {
+                    self.can_heal(i, target)
+                } else {
+                    u.can_hit(s.types[i], s.types[target])
+                };
+            let s = &mut self.state;
+            if valid && healer {
+                // A heal: no jitter, the cooldown is exactly the base (units.rs).
+                self.damage[target] += u.heal[ti];
+                s.cooldown[i] = u.weapon_cooldown[ti];
+            } else if valid {
+                self.damage[target] -= u.attack[ti];
                 let dev = jitter(Shot {
                     tick,
                     unit: i,
                     target,
                 });
                 let cd = s.cooldown[i];
-                s.cooldown[i] = cd + ((cfg.units.weapon_cooldown[ti] + dev) - cd);
+                s.cooldown[i] = cd + ((u.weapon_cooldown[ti] + dev) - cd);
             } else {
                 s.cooldown[i] -= tps;
             }
         }
+        let s = &mut self.state;
         for i in 0..n {
             s.health[i] = (s.health[i] + self.damage[i]).max(0.0);
+            if self.healers {
+                s.health[i] = s.health[i].min(u.health[s.types[i].index()]);
+            }
             s.pos[i] = self.next_pos[i];
             // 3. Walls.
             let p = s.pos[i];
@@ -608,18 +735,20 @@ impl Smax {
         let fma_dist = n <= FMA_DISTANCE_MAX_UNITS;
         let s = &self.state;
         let radius = &self.config.units.radius;
-        // Struct-of-arrays copies for the pair scan; a dead unit's x is NaN, so every
-        // comparison with it is false and it never becomes a neighbour.
+        let air = &self.config.units.air;
+        // Struct-of-arrays copies for the pair scan; a dead (or flying) unit's x is NaN,
+        // so every comparison with it is false and it never becomes a neighbour.
         for i in 0..n {
             let p = s.pos[i];
-            self.px[i] = if s.alive[i] { p[0] } else { f32::NAN };
+            let ground = s.alive[i] && !air[s.types[i].index()];
+            self.px[i] = if ground { p[0] } else { f32::NAN };
             self.py[i] = p[1];
             self.rad[i] = radius[s.types[i].index()];
         }
         let (px, py, rad) = (&self.px[..n], &self.py[..n], &self.rad[..n]);
         for i in 0..n {
             let pi = s.pos[i];
-            if !s.alive[i] {
+            if px[i].is_nan() {
                 self.next_pos[i] = pi;
                 continue;
             }
@@ -653,7 +782,12 @@ impl Smax {
                 ax = dx.mul_add(overlap, ax);
                 ay = dy.mul_add(overlap, ay);
             }
-            self.next_pos[i] = [pi[0] + ax / 2.0, pi[1] + ay / 2.0];
+            let to = [pi[0] + ax / 2.0, pi[1] + ay / 2.0];
+            self.next_pos[i] = if self.terrain.is_empty() {
+                to
+            } else {
+                self.terrain.slide(pi, to, ri)
+            };
         }
         self.state.pos.copy_from_slice(&self.next_pos);
     }
@@ -676,6 +810,8 @@ impl Smax {
     /// reciprocal on maps with equal teams, as XLA computes it),
     /// clip(cooldown/base, 0, 1), type one-hot (6)]`; then i's own 10 values, zero if i
     /// is dead, `[health/maxhp, x/W, y/H, clip(cooldown/base, 0, 1), type one-hot (6)]`.
+    /// With a medivac on the map the one-hots have 7 bits ([`Smax::type_bits`]), so
+    /// blocks are 14 and 11 long.
     ///
     /// # Panics
     /// If `out` is not [`Smax::obs_size`] long or `i` is not a unit.
@@ -693,6 +829,7 @@ impl Smax {
         let pi = s.pos[i];
         let ally_i = i < self.n_allies;
         let recip_attack = self.n_allies == self.n_enemies;
+        let uf = self.unit_features();
         for k in 0..self.n_units() - 1 {
             let j = self.observed_unit(i, k);
             let pj = s.pos[j];
@@ -701,7 +838,7 @@ impl Smax {
                 continue;
             }
             let tj = s.types[j].index();
-            let b = &mut out[k * UNIT_FEATURES..(k + 1) * UNIT_FEATURES];
+            let b = &mut out[k * uf..(k + 1) * uf];
             b[0] = s.health[j] / u.health[tj];
             b[1] = dx * inv_sight;
             b[2] = dy * inv_sight;
@@ -718,7 +855,7 @@ impl Smax {
             b[6] = (s.cooldown[j] / u.weapon_cooldown[tj]).clamp(0.0, 1.0);
             b[7 + tj] = 1.0;
         }
-        let o = &mut out[(self.n_units() - 1) * UNIT_FEATURES..];
+        let o = &mut out[(self.n_units() - 1) * uf..];
         o[0] = s.health[i] / u.health[ti];
         o[1] = pi[0] / self.config.map_width;
         o[2] = pi[1] / self.config.map_height;
@@ -727,8 +864,8 @@ impl Smax {
     }
 
     /// The world state ([`Smax::world_state_size`] floats): per unit `[health/maxhp, x,
-    /// y, cooldown, type one-hot (6)]` (zero if dead), then the teams (0/1) and the type
-    /// indices of all units.
+    /// y, cooldown, type one-hot (6, or 7 with a medivac)]` (zero if dead), then the
+    /// teams (0/1) and the type indices of all units.
     ///
     /// # Panics
     /// If `out` has the wrong length.
@@ -737,12 +874,13 @@ impl Smax {
         out.iter_mut().for_each(|v| *v = 0.0);
         let s = &self.state;
         let n = self.n_units();
+        let sf = self.state_features();
         for i in 0..n {
             if !s.alive[i] {
                 continue;
             }
             let ti = s.types[i].index();
-            let o = &mut out[i * STATE_FEATURES..(i + 1) * STATE_FEATURES];
+            let o = &mut out[i * sf..(i + 1) * sf];
             o[0] = s.health[i] / self.config.units.health[ti];
             o[1] = s.pos[i][0];
             o[2] = s.pos[i][1];
@@ -750,8 +888,8 @@ impl Smax {
             o[4 + ti] = 1.0;
         }
         for i in 0..n {
-            out[STATE_FEATURES * n + i] = if i < self.n_allies { 0.0 } else { 1.0 };
-            out[(STATE_FEATURES + 1) * n + i] = s.types[i].index() as f32;
+            out[sf * n + i] = if i < self.n_allies { 0.0 } else { 1.0 };
+            out[(sf + 1) * n + i] = s.types[i].index() as f32;
         }
     }
 
@@ -766,8 +904,11 @@ impl Smax {
                 < self.config.units.attack_range[s.types[i].index()]
     }
 
-    /// Available actions of ally `i` (`5 + n_enemies` flags): moves if alive, stop
-    /// always, attack k if enemy k is in range.
+    /// Available actions of ally `i` ([`Smax::n_ally_actions`] flags): moves if alive,
+    /// stop always, target action k if [`Smax::can_target`] holds for the unit it names
+    /// ([`Smax::target_of`]): SMAX's "enemy k in range" for every unit of a JaxMARL map;
+    /// a medivac's heal of a damaged ally in range; never a ground-only unit's attack on
+    /// a flying one.
     ///
     /// # Panics
     /// If `out` has the wrong length or `i` is not an ally.
@@ -776,8 +917,10 @@ impl Smax {
         let alive = self.state.alive[i];
         out[..4].iter_mut().for_each(|v| *v = alive);
         out[STOP] = true;
-        for k in 0..self.n_enemies {
-            out[N_MOVE_ACTIONS + k] = self.in_attack_range(i, self.n_allies + k);
+        for (k, v) in out[N_MOVE_ACTIONS..].iter_mut().enumerate() {
+            *v = self
+                .target_of(i, N_MOVE_ACTIONS + k)
+                .is_some_and(|j| self.can_target(i, j));
         }
     }
 }

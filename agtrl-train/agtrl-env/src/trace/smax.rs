@@ -376,20 +376,29 @@ fn validate(tr: &TraceJson, path: &Path) -> Result<(SmaxConfig, Vec<UnitType>), 
         walls_cause_death: k.walls_cause_death,
         won_battle_bonus: k.won_battle_bonus,
         see_enemy_actions: k.see_enemy_actions,
-        units: crate::smax::UnitTable {
-            velocity: k.unit_type_velocities,
-            attack: k.unit_type_attacks,
-            attack_range: k.unit_type_attack_ranges,
-            sight_range: k.unit_type_sight_ranges,
-            radius: k.unit_type_radiuses,
-            health: k.unit_type_health,
-            weapon_cooldown: k.unit_type_weapon_cooldowns,
-        },
+        units: SMAX_UNITS,
     };
-    if cfg.units != SMAX_UNITS {
+    // JaxMARL's tables have SMAX's six types; agtrl's medivac (type 6) is not in them.
+    let s = &SMAX_UNITS;
+    let six = |a: &[f32; crate::smax::MAX_UNIT_TYPES]| {
+        let mut t = [0.0; N_UNIT_TYPES];
+        t.copy_from_slice(&a[..N_UNIT_TYPES]);
+        t
+    };
+    let tables = [
+        (k.unit_type_velocities, six(&s.velocity)),
+        (k.unit_type_attacks, six(&s.attack)),
+        (k.unit_type_attack_ranges, six(&s.attack_range)),
+        (k.unit_type_sight_ranges, six(&s.sight_range)),
+        (k.unit_type_radiuses, six(&s.radius)),
+        (k.unit_type_health, six(&s.health)),
+        (k.unit_type_weapon_cooldowns, six(&s.weapon_cooldown)),
+    ];
+    if tables.iter().any(|(got, want)| got != want) {
         return Err(bad(format!(
-            "unit tables {:?} differ from SMAX's defaults {SMAX_UNITS:?}",
-            cfg.units
+            "unit tables {:?} differ from SMAX's defaults {:?}",
+            tables.map(|t| t.0),
+            tables.map(|t| t.1)
         )));
     }
     if !(cfg.ticks_per_step > 0 && cfg.time_per_step > 0.0) {
@@ -419,9 +428,16 @@ fn validate(tr: &TraceJson, path: &Path) -> Result<(SmaxConfig, Vec<UnitType>), 
     let types: Vec<UnitType> = init
         .unit_types
         .iter()
-        .map(|&t| UnitType::from_index(t).ok_or_else(|| bad(format!("unit type {t}"))))
+        .map(|&t| {
+            UnitType::from_index(t)
+                .filter(|t| t.index() < N_UNIT_TYPES)
+                .ok_or_else(|| bad(format!("unit type {t}")))
+        })
         .collect::<Result<_, _>>()?;
     let map = SmaxMap::by_name(&tr.scenario).map_err(|e| bad(e.to_string()))?;
+    if !map.terrain.is_empty() {
+        return Err(bad(format!("{} has terrain, which SMAX has not", map.name)));
+    }
     if map.smacv2 != k.smacv2_position_generation
         || (!map.smacv2
             && (map.allies(), map.enemies())
@@ -664,7 +680,7 @@ impl Replay<'_> {
                 &mut self.enemy_ps[u]
             };
             let mut bad_pick = false;
-            let d = h.act(&self.obs, ps, |visible, _| {
+            let d = h.act(u, &self.obs, ps, |visible, _| {
                 if (0..64).contains(&choice) && visible >> choice & 1 == 1 {
                     choice as usize
                 } else {
