@@ -1,11 +1,19 @@
 //! A SMAC step (SMAX rules, heuristic enemy), the observations, state, masks and entity
-//! view allocate nothing.
+//! view allocate nothing, on JaxMARL maps and on the extensions with a medivac (MMM2) and
+//! walls (corridor).
 use agtrl_env::smac::SmacEnv;
 use agtrl_env::{MultiAgentEnv, ObsView};
 
 #[test]
 fn smac_step_and_views_do_not_allocate() {
-    for name in ["5m_vs_6m", "27m_vs_30m", "3s5z_vs_3s6z", "smacv2_10_units"] {
+    for name in [
+        "5m_vs_6m",
+        "27m_vs_30m",
+        "3s5z_vs_3s6z",
+        "smacv2_10_units",
+        "MMM2",
+        "corridor",
+    ] {
         let mut env = SmacEnv::new(name).unwrap();
         env.set_view(ObsView {
             dropout: 0.3,

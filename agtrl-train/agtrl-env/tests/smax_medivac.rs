@@ -303,3 +303,43 @@ fn mmm2_plays_heals_and_repeats() {
         Err(EnvError::ActionUnavailable { .. })
     ));
 }
+
+#[test]
+fn the_entity_view_follows_the_worlds_type_bits() {
+    use agtrl_env::smac::{ENTITY_FEAT_DIM, MAX_ENTITY_FEAT_DIM};
+    // Without a medivac: SMAX's six type columns, as before.
+    let e = SmacEnv::new("5m_vs_6m").unwrap();
+    assert_eq!(e.spec().base_feat_dim, ENTITY_FEAT_DIM);
+    assert!(!e.spec().feature_names.contains(&"medivac".to_string()));
+    // With one: a `medivac` column after `hydralisk`, the rest shifted by one.
+    let mut e = SmacEnv::new("MMM2").unwrap();
+    let s = e.spec().clone();
+    assert_eq!(s.base_feat_dim, MAX_ENTITY_FEAT_DIM);
+    assert_eq!(s.feature_names[12..15], ["hydralisk", "medivac", "move_x"]);
+    let mut rows = vec![0.0; s.n_agents * s.max_rows * s.feat_dim];
+    let mut allow = vec![0u64; s.n_agents * s.max_rows];
+    // Hurt marauder 0 and put the medivac (agent 9) 1 behind it (west, so the marauder
+    // is in the FOV of its start heading +x).
+    let w = e.world_mut();
+    let mut st = w.state().clone();
+    st.health[0] = 60.0;
+    st.pos[9] = [st.pos[0][0] - 1.0, st.pos[0][1]];
+    w.set_state(st).unwrap();
+    e.entity_obs(&mut rows, &mut allow).unwrap();
+    let f = s.feat_dim;
+    let agent9 = &rows[9 * s.max_rows * f..10 * s.max_rows * f];
+    assert_eq!(
+        agent9[13], 1.0,
+        "the medivac's self row has the medivac bit"
+    );
+    // Its row of marauder 0 (a teammate row with the marauder bit and 0.48 health) is
+    // `attackable`: the heal is available.
+    let marauder = agent9
+        .chunks_exact(f)
+        .find(|r| r[8] == 1.0 && r[3] == 0.48)
+        .expect("the medivac sees marauder 0");
+    assert_eq!(marauder[6], 1.0);
+    let mut avail = vec![false; s.n_agents * s.n_actions];
+    e.avail_actions(&mut avail).unwrap();
+    assert!(avail[9 * s.n_actions + 5], "heal marauder 0 is offered");
+}
