@@ -1,7 +1,7 @@
 //! The SMAX reference rows: SMAX's heuristic and a uniformly random policy playing our side
 //! against the heuristic enemy, 1000 battles per map (battle k reset with seed 1000 + k),
-//! beside JaxMARL's own heuristic-vs-heuristic numbers on the same maps when a Python that
-//! imports jaxmarl is found (`$JAXMARL_PYTHON`, default `python3`): the fixtures' `gen.py
+//! on five JaxMARL maps and agtrl's extensions MMM2 and corridor, beside JaxMARL's own
+//! heuristic-vs-heuristic numbers on its maps when a Python that imports jaxmarl is found (`$JAXMARL_PYTHON`, default `python3`): the fixtures' `gen.py
 //! winrate`, 1000 jitted battles with keys `split(PRNGKey(0), 1000)`.
 //!
 //! ```text
@@ -58,8 +58,19 @@ fn main() -> Result<(), agtrl_env::EnvError> {
     println!("| map | ally policy | wins | win rate | step-limit | mean return | mean steps |");
     println!("|---|---|---|---|---|---|---|");
     let mut anchors = Vec::new();
-    for map in ["5m_vs_6m", "3s5z_vs_3s6z", "6h_vs_8z", "3m", "8m"] {
-        let asymmetric = map.contains("_vs_");
+    let maps = [
+        "5m_vs_6m",
+        "3s5z_vs_3s6z",
+        "6h_vs_8z",
+        "3m",
+        "8m",
+        "MMM2",
+        "corridor",
+    ];
+    for map in maps {
+        // agtrl's extensions (MMM2, corridor) have no JaxMARL counterpart to anchor on.
+        let extension = agtrl_env::smax::maps::SmaxMap::by_name(map)?.extension;
+        let asymmetric = map.contains("_vs_") || extension;
         let mut policies: Vec<(&str, Box<dyn SmacPolicy>)> =
             vec![("heuristic", Box::new(HeuristicPolicy::new(1)))];
         if asymmetric {
@@ -77,7 +88,7 @@ fn main() -> Result<(), agtrl_env::EnvError> {
                 s.mean_return,
                 s.mean_steps
             );
-            if name == "heuristic" {
+            if name == "heuristic" && !extension {
                 anchors.push((map, s.wins, s.mean_steps));
             }
         }

@@ -7,8 +7,10 @@
 //! actions, rewards and the step limit are SMAX's, replayed bit for bit against recorded
 //! JaxMARL traces ([`crate::trace::smax`]). What agtrl adds is in [`env`] (the entity
 //! view, the curriculum handicap, agtrl's RNG for the random draws) and [`policy`]
-//! (reference ally policies and the win-rate protocol). It is not StarCraft II: numbers
-//! compare with published SMAX results, not with SMAC on the real game.
+//! (reference ally policies and the win-rate protocol). The extension maps `MMM2` (a
+//! healing medivac) and `corridor` (walls) add rules SMAX has not
+//! ([`crate::smax::maps`]). It is not StarCraft II: numbers compare with published SMAX
+//! results, not with SMAC on the real game.
 //!
 //! ```
 //! use agtrl_env::smac::{HeuristicPolicy, SmacEnv, evaluate};

@@ -1,7 +1,8 @@
 //! [`SmacEnv`]: SMAX behind the crate's [`MultiAgentEnv`] interface.
 //!
 //! * **Agents** are SMAX's allies in unit order, named `<type>_<k>` (`marine_0`, ...).
-//!   Actions are SMAX's: 0 north, 1 east, 2 south, 3 west, 4 stop, 5 + k attack enemy k;
+//!   Actions are SMAX's: 0 north, 1 east, 2 south, 3 west, 4 stop, 5 + k attack enemy k
+//!   (on `MMM2` the medivac's 5 + k heals ally k, see [`crate::smax::maps`]);
 //!   an unavailable action (SMAX's mask, [`MultiAgentEnv::avail_actions`]) is an error.
 //! * **Enemies** play SMAX's heuristic ([`Heuristic`]), stepped as `HeuristicEnemySMAX`
 //!   steps it: decided from the enemies' observations before the step.

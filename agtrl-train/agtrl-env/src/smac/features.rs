@@ -13,10 +13,11 @@
 //! | `attackable` | 1 when the observer's target action on the entity is available now: an attack on an enemy, or, for a medivac observer, a heal of a teammate |
 //! | `marine` … `hydralisk` | one-hot unit type (SMAX's six types; on a map with a medivac a seventh column `medivac` follows) |
 //! | `move_x`, `move_y` | the entity's last movement vector (unit length, or 0) |
-//! | `attacking` | 1 when the entity's last action was an attack |
+//! | `attacking` | 1 when the entity's last action was a target action (an attack, or a medivac's heal) |
 //!
 //! A map with a medivac has [`MAX_ENTITY_FEAT_DIM`] columns, the others
-//! [`ENTITY_FEAT_DIM`] ([`entity_feat_dim`]). After these the environment may append enemy-id columns (see
+//! [`ENTITY_FEAT_DIM`] ([`entity_feat_dim`]). After these the environment may append
+//! enemy-id columns (see
 //! [`SmacEnv::set_enemy_ids`](super::SmacEnv::set_enemy_ids)), and agtrl-core's builder
 //! appends the role flags AG_IN (self row) and IS_AG (self and teammate rows).
 
