@@ -474,3 +474,32 @@ fn smac_warm_start_clones_the_teacher_and_wrong_pairs_are_refused() {
         let _ = std::fs::remove_dir_all(&bad);
     }
 }
+
+/// agtrl's extension maps train and evaluate like SMAX's: MMM2 (a medivac, so 7 type
+/// bits, one more entity column and 5 + 12 actions) and corridor (walls).
+#[test]
+fn extension_maps_mmm2_and_corridor_train_and_evaluate() {
+    for map in ["MMM2", "corridor"] {
+        let out = tmp(&format!("ext-{map}"));
+        let o = out.to_str().unwrap();
+        ok(&train_tiny(&format!("smac:{map}"), o, "3", &[]));
+        let path = out.join("eval.json");
+        ok(&agtrl(&[
+            "eval",
+            "--run",
+            o,
+            "--episodes",
+            "2",
+            "--episode-seeds",
+            "1000",
+            "--json",
+            path.to_str().unwrap(),
+        ]));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(v["episodes"], 2, "{map}");
+        let r = v["mean_return"].as_f64().unwrap();
+        assert!((0.0..=2.0 + 1e-4).contains(&r), "{map}: {r}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
