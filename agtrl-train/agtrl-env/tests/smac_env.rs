@@ -358,3 +358,35 @@ fn heuristic_allies_match_jaxmarls_win_rates() {
         assert!((0.25..=0.75).contains(&s.win_rate()), "{name}: {s:?}");
     }
 }
+
+#[test]
+fn extension_maps_repeat_with_either_policy() {
+    for map in ["MMM2", "corridor"] {
+        for heuristic in [false, true] {
+            let episode = |seed: u64| {
+                let mut e = env(map);
+                let mut p: Box<dyn SmacPolicy> = if heuristic {
+                    Box::new(HeuristicPolicy::new(seed))
+                } else {
+                    Box::new(RandomPolicy::new(seed))
+                };
+                e.reset(seed);
+                let n = e.spec().n_agents;
+                let (mut a, mut r, mut trace) = (vec![0; n], vec![0.0; n], Vec::new());
+                while !e.is_done() {
+                    p.act(&e, &mut a);
+                    e.step_into(&a, &mut r).unwrap();
+                    trace.push((a.clone(), r[0], e.world().state().clone()));
+                }
+                (trace, e.outcome())
+            };
+            let (a, b) = (episode(21), episode(21));
+            assert!(a.1.is_some() && a.0.len() <= 101, "{map}");
+            assert_eq!(
+                a, b,
+                "{map}, heuristic {heuristic}: same seed, same episode"
+            );
+            assert_ne!(a.0, episode(22).0, "{map}: another seed, another episode");
+        }
+    }
+}
