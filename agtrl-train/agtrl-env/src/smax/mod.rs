@@ -505,7 +505,8 @@ impl Smax {
     ///
     /// `jitter` is asked once per successful shot for its cooldown deviation, a draw
     /// from uniform(−time_per_step, 2·time_per_step); the shot's new cooldown is
-    /// `cd + ((base + dev) − cd)`, as JAX computes it.
+    /// `cd + ((base + dev) − cd)`, as JAX computes it. A heal (agtrl's medivac) asks for
+    /// none: its cooldown becomes the base exactly.
     ///
     /// # Panics
     /// If `movement` or `attack` does not have one entry per unit, or an attack action is
