@@ -22,11 +22,13 @@ fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// The files (not folders) directly in `dir`, by name.
 fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)
         .expect("results")
-        .map(|e| {
-            let p = e.expect("entry").path();
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.is_file())
+        .map(|p| {
             (
                 p.file_name().expect("name").to_string_lossy().into_owned(),
                 std::fs::read(&p).expect("read"),
@@ -190,4 +192,56 @@ fn bad_study_requests_are_refused() {
         let o = agtrl(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
     }
+}
+
+/// Every study result committed under `results/` is what `agtrl study report
+/// --from-summaries` writes from its `summaries.json`, byte for byte: the tables, the
+/// statistics and the figures in the repository are the report of the runs they summarise.
+#[test]
+fn committed_results_regenerate_byte_for_byte_from_their_summaries() {
+    let results = repo().join("results");
+    let tmp = common::tmp("study", "committed");
+    let mut checked = Vec::new();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&results)
+        .expect("results/")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.join("summaries.json").exists())
+        .collect();
+    dirs.sort();
+    for dir in dirs {
+        let name = dir
+            .file_name()
+            .expect("name")
+            .to_string_lossy()
+            .into_owned();
+        let study = repo().join("studies").join(format!("{name}.toml"));
+        assert!(study.exists(), "results/{name} has no studies/{name}.toml");
+        let out = tmp.join(&name);
+        std::fs::create_dir_all(&out).expect("mkdir");
+        std::fs::copy(dir.join("summaries.json"), out.join("summaries.json")).expect("copy");
+        ok(&agtrl(&[
+            "study",
+            "report",
+            study.to_str().expect("utf-8"),
+            "--results",
+            tmp.to_str().expect("utf-8"),
+            "--from-summaries",
+        ]));
+        let committed = files(&dir);
+        for (f, bytes) in files(&out) {
+            let want = committed.get(&f).unwrap_or_else(|| {
+                panic!("results/{name}/{f} is written by the report but not committed")
+            });
+            assert!(
+                *want == bytes,
+                "results/{name}/{f} differs from its regenerated report"
+            );
+        }
+        checked.push(name);
+    }
+    assert!(
+        checked.iter().any(|n| n.starts_with("table4")),
+        "no committed study result found: {checked:?}"
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
 }
