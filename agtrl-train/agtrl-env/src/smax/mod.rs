@@ -223,12 +223,15 @@ pub struct Smax {
     /// Decoded actions of the step (scratch for [`Smax::step_discrete`]).
     movement: Vec<[f32; 2]>,
     attack: Vec<usize>,
-    /// The push-apart's per-unit x (NaN when dead), y and radius, and which units are
-    /// near the one being pushed (scratch).
+    /// The push-apart's per-unit x (NaN when dead or flying), y and radius, the units
+    /// in order of x and their x (+inf when dead or flying), and the bitset of the
+    /// units pushing the one being pushed (scratch).
     px: Vec<f32>,
     py: Vec<f32>,
     rad: Vec<f32>,
-    near: Vec<u8>,
+    order: Vec<usize>,
+    order_x: Vec<f32>,
+    near: Vec<u64>,
 }
 
 impl Smax {
@@ -321,7 +324,9 @@ impl Smax {
             px: vec![0.0; n],
             py: vec![0.0; n],
             rad: vec![0.0; n],
-            near: vec![0; n],
+            order: (0..n).collect(),
+            order_x: vec![0.0; n],
+            near: vec![0; n.div_ceil(64)],
         })
     }
 
@@ -731,57 +736,105 @@ impl Smax {
     /// `p_i += Σ_j delta_ij · max((r_i + r_j)/d_ij − 1, 0) / 2`, with
     /// `d_ij = |delta_ij| + [i = j] + 1e-6`, the sum accumulated with FMAs in unit
     /// order and the distance as XLA computes it (see [`FMA_DISTANCE_MAX_UNITS`]).
+    ///
+    /// Only pairs closer than their radii (with a 1e-4 relative margin, far wider than
+    /// the rounding of either distance) can push: for any other pair the overlap is
+    /// exactly 0 and `fma(dx, 0, a) = a` adds exactly nothing, as does the self term
+    /// (dx = dy = 0). So the sum skips them, bit for bit. To find those pairs without
+    /// testing all n² of them, the living ground units are kept sorted by x (an
+    /// insertion sort, nearly free from tick to tick) and each unit tests only the units
+    /// whose x is within 1.01 · 2 · the largest radius of its own; the pairs that pass
+    /// are marked in a bitset and summed in unit order.
     pub fn push_apart(&mut self) {
         let n = self.n_units();
         let fma_dist = n <= FMA_DISTANCE_MAX_UNITS;
         let s = &self.state;
         let radius = &self.config.units.radius;
         let air = &self.config.units.air;
-        // Struct-of-arrays copies for the pair scan; a dead (or flying) unit's x is NaN,
-        // so every comparison with it is false and it never becomes a neighbour.
+        // Struct-of-arrays copies; a dead (or flying) unit's x is NaN, so every
+        // comparison with it is false and it never becomes a neighbour.
+        let mut r_max = 0.0f32;
         for i in 0..n {
             let p = s.pos[i];
             let ground = s.alive[i] && !air[s.types[i].index()];
             self.px[i] = if ground { p[0] } else { f32::NAN };
             self.py[i] = p[1];
             self.rad[i] = radius[s.types[i].index()];
+            if ground {
+                r_max = r_max.max(self.rad[i]);
+            }
         }
         let (px, py, rad) = (&self.px[..n], &self.py[..n], &self.rad[..n]);
-        for i in 0..n {
-            let pi = s.pos[i];
-            if px[i].is_nan() {
-                self.next_pos[i] = pi;
-                continue;
+        // Sort the units by x (the others last, as +inf), from the last tick's order.
+        let (order, key) = (&mut self.order[..n], &mut self.order_x[..n]);
+        for (k, &i) in key.iter_mut().zip(order.iter()) {
+            *k = if px[i].is_nan() { f32::INFINITY } else { px[i] };
+        }
+        for q in 1..n {
+            let (k, o) = (key[q], order[q]);
+            let mut p = q;
+            while p > 0 && key[p - 1] > k {
+                key[p] = key[p - 1];
+                order[p] = order[p - 1];
+                p -= 1;
             }
+            key[p] = k;
+            order[p] = o;
+        }
+        // |x_i − x_j| of a pushing pair is at most (r_i + r_j) · 1.0001 (up to
+        // rounding), well inside this.
+        let reach_x = 2.02 * r_max;
+        for i in 0..n {
+            if px[i].is_nan() {
+                self.next_pos[i] = s.pos[i];
+            }
+        }
+        for p in 0..n {
+            let (i, xi) = (order[p], key[p]);
+            if xi == f32::INFINITY {
+                break;
+            }
+            let pi = s.pos[i];
             let ri = rad[i];
-            // Only neighbours closer than their radii (with a 1e-4 relative margin, far
-            // wider than the rounding of either distance) can push: for any other pair
-            // the overlap is exactly 0 and `fma(dx, 0, a) = a` adds exactly nothing, as
-            // does the self term (dx = dy = 0). Skipping them keeps the sum bit for bit
-            // and leaves a branch-free, vectorisable scan; the pushes are summed in unit
-            // order.
-            for (((c, &x), &y), &r) in self.near.iter_mut().zip(px).zip(py).zip(rad) {
-                let (dx, dy) = (pi[0] - x, pi[1] - y);
-                let reach = ri + r;
-                *c = u8::from(dx * dx + dy * dy <= reach * reach * 1.0001);
+            self.near.iter_mut().for_each(|w| *w = 0);
+            let mut mark = |j: usize| {
+                let (dx, dy) = (pi[0] - px[j], pi[1] - py[j]);
+                let reach = ri + rad[j];
+                if dx * dx + dy * dy <= reach * reach * 1.0001 {
+                    self.near[j / 64] |= 1 << (j % 64);
+                }
+            };
+            for q in (0..p).rev() {
+                if key[q] < xi - reach_x {
+                    break;
+                }
+                mark(order[q]);
+            }
+            for q in p + 1..n {
+                if !(key[q] <= xi + reach_x) {
+                    break;
+                }
+                mark(order[q]);
             }
             let (mut ax, mut ay) = (0.0f32, 0.0f32);
-            for j in 0..n {
-                if self.near[j] == 0 || j == i {
-                    continue;
+            for (w, &word) in self.near.iter().enumerate() {
+                let mut m = word;
+                while m != 0 {
+                    let j = w * 64 + m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    let (dx, dy) = (pi[0] - px[j], pi[1] - py[j]);
+                    let len = if fma_dist {
+                        dx.mul_add(dx, dy * dy).sqrt()
+                    } else {
+                        (dx * dx + dy * dy).sqrt()
+                    };
+                    // SMAX adds the identity to the distance matrix; off the diagonal
+                    // that is +0.
+                    let d = len + 1e-6;
+                    let overlap = ((ri + rad[j]) / d - 1.0).max(0.0);
+                    ax = dx.mul_add(overlap, ax);
+                    ay = dy.mul_add(overlap, ay);
                 }
-                let (dx, dy) = (pi[0] - px[j], pi[1] - py[j]);
-                let len = if fma_dist {
-                    dx.mul_add(dx, dy * dy).sqrt()
-                } else {
-                    (dx * dx + dy * dy).sqrt()
-                };
-                // SMAX adds the identity to the distance matrix; off the diagonal that
-                // is +0.
-                let d = len + 1e-6;
-                let overlap = ((ri + rad[j]) / d - 1.0).max(0.0);
-                ax = dx.mul_add(overlap, ax);
-                ay = dy.mul_add(overlap, ay);
             }
             let to = [pi[0] + ax / 2.0, pi[1] + ay / 2.0];
             self.next_pos[i] = if self.terrain.is_empty() {
