@@ -968,13 +968,36 @@ impl Smax {
     /// If `out` has the wrong length or `i` is not an ally.
     pub fn ally_avail_into(&self, i: usize, out: &mut [bool]) {
         assert!(i < self.n_allies && out.len() == self.n_ally_actions());
-        let alive = self.state.alive[i];
+        let s = &self.state;
+        let u = &self.config.units;
+        let alive = s.alive[i];
         out[..4].iter_mut().for_each(|v| *v = alive);
         out[STOP] = true;
-        for (k, v) in out[N_MOVE_ACTIONS..].iter_mut().enumerate() {
-            *v = self
-                .target_of(i, N_MOVE_ACTIONS + k)
-                .is_some_and(|j| self.can_target(i, j));
+        let ti = s.types[i];
+        if u.is_healer(ti) {
+            for (k, v) in out[N_MOVE_ACTIONS..].iter_mut().enumerate() {
+                *v = self
+                    .target_of(i, N_MOVE_ACTIONS + k)
+                    .is_some_and(|j| self.can_target(i, j));
+            }
+            return;
         }
+        // An ally that does not heal: target k is enemy k, which `can_target` accepts
+        // when `i` can hit its type and [`Smax::in_attack_range`] holds (same formula).
+        let na = self.n_allies;
+        let (pi, range) = (s.pos[i], u.attack_range[ti.index()]);
+        let enemies = na..self.n_units();
+        for (v, j) in out[N_MOVE_ACTIONS..].iter_mut().zip(enemies.clone()) {
+            let pj = s.pos[j];
+            *v = alive
+                && s.alive[j]
+                && u.can_hit(ti, s.types[j])
+                && norm(pj[0] - pi[0], pj[1] - pi[1]) < range;
+        }
+        // Past the enemies (only with a healer among the allies): no target.
+        out[N_MOVE_ACTIONS..]
+            .iter_mut()
+            .skip(enemies.len())
+            .for_each(|v| *v = false);
     }
 }
