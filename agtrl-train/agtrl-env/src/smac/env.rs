@@ -37,7 +37,8 @@ use agtrl_core::obs::{FLAG_COLUMNS, MAX_ROWS, ObsBuilder, RoleFlags};
 use agtrl_core::rng::Rng;
 
 use super::features::{
-    MAX_ENTITY_FEAT_DIM, entity_feat_dim, entity_feature_names, entity_row_into, visible,
+    MAX_ENTITY_FEAT_DIM, entity_feat_dim, entity_feature_names, offset, relative_columns,
+    unit_columns_into,
 };
 use crate::env::{check_actions, check_handicap, check_len};
 use crate::smax::heuristic::{Heuristic, HeuristicState, nth_set_bit};
@@ -56,6 +57,9 @@ pub const MAX_AGENTS: usize = 32;
 pub const MAX_ENEMY_IDS: usize = 32;
 
 type Graph = CommGraph<MAX_AGENTS, { MAX_AGENTS - 1 }>;
+
+/// Room for one entity row's caller columns, enemy ids included.
+const ROW_BUF: usize = MAX_ENTITY_FEAT_DIM + MAX_ENEMY_IDS;
 
 /// The salt of the SMAC environments' dropout streams ([`dropout_rng`]).
 const DROPOUT_SALT: u64 = 0x534d_4143_5f44_524f;
@@ -82,6 +86,8 @@ pub struct SmacEnv {
     enemy_ids: bool,
     // Scratch, allocated once.
     obs: Vec<f32>,
+    /// Per unit, the observer-independent columns of its entity row (enemy id included).
+    unit_rows: Vec<[f32; ROW_BUF]>,
     enemy_actions: Vec<usize>,
     avail: Vec<bool>,
 }
@@ -152,6 +158,7 @@ impl SmacEnv {
             headings: vec![0.0; n],
             enemy_ids: false,
             obs: vec![0.0; world.obs_size()],
+            unit_rows: vec![[0.0; ROW_BUF]; world.n_units()],
             enemy_actions: vec![0; ne],
             avail: vec![false; n * world.n_ally_actions()],
             world,
@@ -413,23 +420,38 @@ impl MultiAgentEnv for SmacEnv {
         let graph = &self.graph;
         let s = world.state();
         let cfg = world.config();
+        let u = &cfg.units;
         let centre = [cfg.map_width / 2.0, cfg.map_height / 2.0];
         let mut stats = EntityStats {
             edges: graph.edge_count(),
             rows_cut: 0,
         };
-        let mut feat_buf = [0.0f32; MAX_ENTITY_FEAT_DIM + MAX_ENEMY_IDS];
-        let feat = &mut feat_buf[..self.spec.base_feat_dim];
+        let bfd = self.spec.base_feat_dim;
         let id_at = entity_feat_dim(world.type_bits());
-        let ids = self.enemy_ids;
+        // Once per step: every unit's observer-independent columns.
+        for (k, row) in self.unit_rows.iter_mut().enumerate() {
+            let row = &mut row[..bfd];
+            unit_columns_into(world, k, row);
+            if self.enemy_ids && k >= n {
+                row[id_at + k - n] = 1.0;
+            }
+        }
+        let unit_rows = &self.unit_rows;
+        let mut feat_buf = [0.0f32; ROW_BUF];
+        let feat = &mut feat_buf[..bfd];
         for (i, (rows_i, allow_i)) in rows
             .chunks_exact_mut(r * f)
             .zip(allow.chunks_exact_mut(r))
             .enumerate()
         {
             let me = s.pos[i];
-            let sight = cfg.units.sight_range[s.types[i].index()];
-            entity_row_into(world, i, i, feat);
+            let ti = s.types[i];
+            let sight = u.sight_range[ti.index()];
+            let range = u.attack_range[ti.index()];
+            let healer = u.is_healer(ti);
+            // Self row: position relative to the map centre, distance 0, not a target.
+            feat.copy_from_slice(&unit_rows[i][..bfd]);
+            relative_columns(feat, sight, [0.0; 3], false);
             feat[0] = (me[0] - centre[0]) / sight;
             feat[1] = (me[1] - centre[1]) / sight;
             let mut b =
@@ -440,17 +462,27 @@ impl MultiAgentEnv for SmacEnv {
                     if !s.alive[j] {
                         continue;
                     }
-                    entity_row_into(world, i, j, feat);
+                    // A teammate is a target only of a healer's heal.
+                    let attackable = healer && world.can_target(i, j);
+                    feat.copy_from_slice(&unit_rows[j][..bfd]);
+                    relative_columns(feat, sight, offset(world, i, j), attackable);
                     b.push_teammate(j, s.pos[j], feat).map_err(view_error)?;
                 }
                 for e in n..world.n_units() {
-                    if visible(world, i, e) {
-                        entity_row_into(world, i, e, feat);
-                        if ids {
-                            feat[id_at + e - n] = 1.0;
-                        }
-                        b.push_entity(s.pos[e], feat).map_err(view_error)?;
+                    // SMAX's visibility: alive and closer than the observer's sight.
+                    let o = offset(world, i, e);
+                    if !(s.alive[e] && o[2] < sight) {
+                        continue;
                     }
+                    // `can_target` for a shooter: the same distance against its range.
+                    let attackable = if healer {
+                        world.can_target(i, e)
+                    } else {
+                        u.can_hit(ti, s.types[e]) && o[2] < range
+                    };
+                    feat.copy_from_slice(&unit_rows[e][..bfd]);
+                    relative_columns(feat, sight, o, attackable);
+                    b.push_entity(s.pos[e], feat).map_err(view_error)?;
                 }
             }
             stats.rows_cut += b.finish(&**graph).cut();

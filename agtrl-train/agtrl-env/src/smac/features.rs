@@ -65,36 +65,42 @@ pub const ENTITY_FEATURES: [&str; ENTITY_FEAT_DIM] = [
     "attacking",
 ];
 
-/// Whether ally `observer` sees unit `unit`: both alive and `unit` closer than the
-/// observer's sight range (SMAX's visibility rule).
-pub(crate) fn visible(world: &Smax, observer: usize, unit: usize) -> bool {
-    let s = world.state();
-    let (p, q) = (s.pos[observer], s.pos[unit]);
-    let sight = world.config().units.sight_range[s.types[observer].index()];
-    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
-    s.alive[observer] && s.alive[unit] && (dx * dx + dy * dy).sqrt() < sight
-}
-
-/// Write the row of `unit` as seen by ally `observer` ([`entity_feat_dim`] floats).
-pub(crate) fn entity_row_into(world: &Smax, observer: usize, unit: usize, out: &mut [f32]) {
+/// Write the columns of `unit`'s row that do not depend on the observer into `out`
+/// ([`entity_feat_dim`] floats): `health`, `cooldown`, `enemy`, the type one-hot,
+/// `move_x`, `move_y`, `attacking`; the others (`dx`, `dy`, `dist`, `attackable`) are 0
+/// and [`relative_columns`] fills them.
+pub(crate) fn unit_columns_into(world: &Smax, unit: usize, out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = 0.0);
     let s = world.state();
     let u = &world.config().units;
-    let (to, tu) = (s.types[observer].index(), s.types[unit].index());
-    let sight = u.sight_range[to];
-    let (p, q) = (s.pos[observer], s.pos[unit]);
-    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
-    out[0] = dx / sight;
-    out[1] = dy / sight;
-    out[2] = (dx * dx + dy * dy).sqrt() / sight;
+    let tu = s.types[unit].index();
     out[3] = s.health[unit] / u.health[tu];
     out[4] = (s.cooldown[unit] / u.weapon_cooldown[tu]).clamp(0.0, 1.0);
     let enemy = unit >= world.n_allies();
     out[5] = f32::from(u8::from(enemy));
-    out[6] = f32::from(u8::from(world.can_target(observer, unit)));
     out[7 + tu] = 1.0;
     let k = 7 + world.type_bits();
     out[k] = s.prev_move[unit][0];
     out[k + 1] = s.prev_move[unit][1];
     out[k + 2] = f32::from(u8::from(s.prev_attack[unit] >= N_MOVE_ACTIONS));
+}
+
+/// Where unit `unit` is from ally `observer`: `(dx, dy, |(dx, dy)|)` with `(dx, dy)` =
+/// the unit's position minus the observer's. The distance is the one SMAX's sight and
+/// attack-range checks compare (SMAX sees a unit closer than the sight range;
+/// [`Smax::in_attack_range`]).
+pub(crate) fn offset(world: &Smax, observer: usize, unit: usize) -> [f32; 3] {
+    let s = world.state();
+    let (p, q) = (s.pos[observer], s.pos[unit]);
+    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+    [dx, dy, (dx * dx + dy * dy).sqrt()]
+}
+
+/// Write the observer-relative columns of a row (`dx`, `dy`, `dist` over the observer's
+/// sight range `sight`, and `attackable`) for a unit at `offset` ([`offset`]).
+pub(crate) fn relative_columns(out: &mut [f32], sight: f32, offset: [f32; 3], attackable: bool) {
+    out[0] = offset[0] / sight;
+    out[1] = offset[1] / sight;
+    out[2] = offset[2] / sight;
+    out[6] = f32::from(u8::from(attackable));
 }
