@@ -481,13 +481,55 @@ impl<'a> ObsBuilder<'a> {
 
     /// Orders the rows, zeroes the padding and writes the allow-masks, taking the
     /// teammate edges from `graph` (see the module docs).
-    pub fn finish<const N: usize, const K: usize>(self, graph: &CommGraph<N, K>) -> ObsInfo {
-        self.finish_with(|a, b| graph.has_edge(a, b))
+    ///
+    /// The same result as [`finish_with`](Self::finish_with) with `graph.has_edge`, in
+    /// time linear in the edges: each teammate row reads its agent's neighbour list once
+    /// and looks the neighbours' rows up in a table indexed by agent (`N` masks on the
+    /// stack).
+    pub fn finish<const N: usize, const K: usize>(mut self, graph: &CommGraph<N, K>) -> ObsInfo {
+        let n_teammates = self.order_rows();
+        let me = self.me;
+        let slots = self.slots.get(..self.n_slots).unwrap_or(&[]);
+        // Rows of each agent (an agent pushed twice has two); agents ≥ N have no edges.
+        let mut rows_of = [0_u64; N];
+        for (q, slot) in slots.iter().take(n_teammates).enumerate() {
+            if let Some(r) = rows_of.get_mut(slot.agent) {
+                *r |= bit(q + 1);
+            }
+        }
+        write_masks(self.allow, slots, |a, _| {
+            graph.neighbours(a).iter().fold(0, |m, &b| {
+                let b = usize::from(b);
+                // A teammate row's own bit is set anyway, so OR-ing it changes nothing.
+                m | rows_of.get(b).copied().unwrap_or(0) | if b == me { bit(0) } else { 0 }
+            })
+        });
+        self.info(n_teammates)
     }
 
     /// Like [`finish`](Self::finish) with the edge relation given as a function
     /// (`has_edge(a, b)`: agent `a` receives from / attends to agent `b`).
     pub fn finish_with(mut self, has_edge: impl Fn(usize, usize) -> bool) -> ObsInfo {
+        let n_teammates = self.order_rows();
+        let me = self.me;
+        let slots = self.slots.get(..self.n_slots).unwrap_or(&[]);
+        let teammates = slots.get(..n_teammates).unwrap_or(&[]);
+        write_masks(self.allow, slots, |a, k| {
+            let mut m = if has_edge(a, me) { bit(0) } else { 0 };
+            for (q, other) in teammates.iter().enumerate() {
+                if q != k && has_edge(a, other.agent) {
+                    m |= bit(q + 1);
+                }
+            }
+            m
+        });
+        self.info(n_teammates)
+    }
+
+    /// Sorts the slots and their rows into row order and zeroes the padding rows;
+    /// returns the number of teammate slots, which the order puts first (slots
+    /// `0..n_teammates`, rows `1..=n_teammates`).
+    fn order_rows(&mut self) -> usize {
         let n = self.n_slots;
         let fd = self.feat_dim;
         // Selection sort of the slots into row order (at most n swaps of feature rows).
@@ -518,48 +560,22 @@ impl<'a> ObsBuilder<'a> {
                 }
             }
         }
-        let n_rows = n + 1;
-        // Padding rows: zero features.
-        if let Some(pad) = self.rows.get_mut(n_rows.saturating_mul(fd)..) {
-            pad.fill(0.0);
+        // Padding rows: zero features (a plain store loop, which compiles to a memset).
+        if let Some(pad) = self.rows.get_mut((n + 1).saturating_mul(fd)..) {
+            pad.iter_mut().for_each(|x| *x = 0.0);
         }
-        // Masks.
-        let all_valid = (0..n_rows).fold(0_u64, |m, k| m | bit(k));
-        let me = self.me;
-        let slots = &self.slots;
-        for (row, mask) in self.allow.iter_mut().enumerate() {
-            *mask = if row == 0 {
-                all_valid
-            } else if row < n_rows {
-                match slots.get(row - 1).map(Slot::kind) {
-                    Some(Kind::Teammate(a)) => {
-                        let mut m = bit(row);
-                        if has_edge(a, me) {
-                            m |= bit(0);
-                        }
-                        for (k, other) in slots.iter().take(n).enumerate() {
-                            if let Kind::Teammate(b) = other.kind()
-                                && k + 1 != row
-                                && has_edge(a, b)
-                            {
-                                m |= bit(k + 1);
-                            }
-                        }
-                        m
-                    }
-                    _ => bit(row) | bit(0),
-                }
-            } else {
-                bit(row)
-            };
-        }
-        let n_teammates = slots
+        self.slots
             .iter()
             .take(n)
             .filter(|s| matches!(s.kind(), Kind::Teammate(_)))
-            .count();
+            .count()
+    }
+
+    /// What the build produced (also handed to an owning [`Observation`]).
+    fn info(&mut self, n_teammates: usize) -> ObsInfo {
+        let n = self.n_slots;
         let info = ObsInfo {
-            n_rows,
+            n_rows: n + 1,
             n_teammates,
             n_entities: n - n_teammates,
             cut_teammates: self.cut_teammates,
@@ -569,6 +585,27 @@ impl<'a> ObsBuilder<'a> {
             *sink = info;
         }
         info
+    }
+}
+
+/// Writes the allow-masks of ordered `slots` (module docs): row 0 allows every valid
+/// row, a teammate row of agent `a` in slot `k` allows itself and
+/// `edges(a, k)` (bit 0: the edge `a → me`; bit `q + 1`: the edge to the teammate in
+/// slot `q ≠ k`), an entity row itself and row 0, a padding row itself.
+fn write_masks(allow: &mut [u64], slots: &[Slot], edges: impl Fn(usize, usize) -> u64) {
+    for (row, mask) in allow.iter_mut().enumerate() {
+        *mask = bit(row);
+    }
+    // `n_rows ≤ 64`; for 64 rows `bit(64) = 0` and the subtraction wraps to all ones.
+    if let Some(m) = allow.first_mut() {
+        *m = bit(slots.len() + 1).wrapping_sub(1);
+    }
+    for (k, (slot, mask)) in slots.iter().zip(allow.iter_mut().skip(1)).enumerate() {
+        let row = bit(k + 1);
+        *mask = match slot.kind() {
+            Kind::Teammate(a) => row | edges(a, k),
+            Kind::Entity => row | bit(0),
+        };
     }
 }
 

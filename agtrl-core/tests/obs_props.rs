@@ -355,3 +355,48 @@ fn single_row_observation() {
     assert_eq!(obs.rows(), &[1.0, 1.0]);
     assert_eq!(obs.allow(), &[1]);
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// `finish(&graph)` (neighbour lists and a row table) writes exactly what
+    /// `finish_with(graph.has_edge)` writes, on random graphs with dropout, for any
+    /// observer (inside the graph or not), duplicate teammates, teammates outside the
+    /// graph, entities and row limits.
+    #[test]
+    fn finish_with_graph_equals_finish_with_has_edge(
+        pos in prop::collection::vec((-3.0f32..3.0, -3.0f32..3.0), 1..12),
+        heads in prop::collection::vec(-3.2f32..3.2, 12),
+        fov in prop::sample::select(vec![120.0f32, 360.0]),
+        drop in 0.0f32..0.6,
+        seed in any::<u64>(),
+        me in 0usize..14,
+        pushes in prop::collection::vec((0usize..14, any::<bool>(), -3.0f32..3.0, -3.0f32..3.0), 0..30),
+        r in 1usize..=20,
+    ) {
+        let pts: Vec<[f32; 2]> = pos.iter().map(|&(x, y)| [x, y]).collect();
+        let mut g: CommGraph<12, 5> =
+            CommGraph::new(GraphConfig::new(2.0).with_fov(fov)).unwrap();
+        g.build(&pts, &heads[..pts.len()]).unwrap();
+        g.drop_with_probability(drop, &mut agtrl_core::rng::Rng::new(seed)).unwrap();
+        let run = |with_graph: bool| {
+            let mut rows = vec![7.0f32; r * FD];
+            let mut allow = vec![0u64; r];
+            let mut b = ObsBuilder::new(
+                &mut rows, &mut allow, FD, RoleFlags::ALL, me, [0.0, 0.0], &[0.5; CALLER],
+            )
+            .unwrap();
+            for &(id, teammate, x, y) in &pushes {
+                let f = [id as f32, f32::from(u8::from(teammate)), x];
+                if teammate && id != me {
+                    b.push_teammate(id, [x, y], &f).unwrap();
+                } else {
+                    b.push_entity([x, y], &f).unwrap();
+                }
+            }
+            let info = if with_graph { b.finish(&g) } else { b.finish_with(|a, k| g.has_edge(a, k)) };
+            (info, rows.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), allow)
+        };
+        prop_assert_eq!(run(true), run(false));
+    }
+}
