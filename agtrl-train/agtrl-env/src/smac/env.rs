@@ -468,7 +468,7 @@ impl MultiAgentEnv for SmacEnv {
                     relative_columns(feat, sight, offset(world, i, j), attackable);
                     b.push_teammate(j, s.pos[j], feat).map_err(view_error)?;
                 }
-                for e in n..world.n_units() {
+                for (e, unit_row) in unit_rows.iter().enumerate().skip(n) {
                     // SMAX's visibility: alive and closer than the observer's sight.
                     let o = offset(world, i, e);
                     if !(s.alive[e] && o[2] < sight) {
@@ -480,7 +480,7 @@ impl MultiAgentEnv for SmacEnv {
                     } else {
                         u.can_hit(ti, s.types[e]) && o[2] < range
                     };
-                    feat.copy_from_slice(&unit_rows[e][..bfd]);
+                    feat.copy_from_slice(&unit_row[..bfd]);
                     relative_columns(feat, sight, o, attackable);
                     b.push_entity(s.pos[e], feat).map_err(view_error)?;
                 }

@@ -784,9 +784,9 @@ impl Smax {
         // |x_i − x_j| of a pushing pair is at most (r_i + r_j) · 1.0001 (up to
         // rounding), well inside this.
         let reach_x = 2.02 * r_max;
-        for i in 0..n {
-            if px[i].is_nan() {
-                self.next_pos[i] = s.pos[i];
+        for ((next, &p), &x) in self.next_pos.iter_mut().zip(&s.pos).zip(px) {
+            if x.is_nan() {
+                *next = p;
             }
         }
         for p in 0..n {
@@ -800,9 +800,9 @@ impl Smax {
             let mut mark = |j: usize| {
                 let (dx, dy) = (pi[0] - px[j], pi[1] - py[j]);
                 let reach = ri + rad[j];
-                if dx * dx + dy * dy <= reach * reach * 1.0001 {
-                    self.near[j / 64] |= 1 << (j % 64);
-                }
+                let pushes = dx * dx + dy * dy <= reach * reach * 1.0001;
+                // Branch-free: about half the candidates pass.
+                self.near[j / 64] |= u64::from(pushes) << (j % 64);
             };
             for q in (0..p).rev() {
                 if key[q] < xi - reach_x {
@@ -811,7 +811,8 @@ impl Smax {
                 mark(order[q]);
             }
             for q in p + 1..n {
-                if !(key[q] <= xi + reach_x) {
+                // Keys are never NaN (a unit without an x has +inf).
+                if key[q] > xi + reach_x {
                     break;
                 }
                 mark(order[q]);
