@@ -12,10 +12,15 @@
 //!
 //! A second table gives SMAX environment steps per second (`smac:5m_vs_6m` and
 //! `smac:27m_vs_30m`, heuristic enemy, random available ally actions, one env on one
-//! core, with and without the entity view) beside JaxMARL's `HeuristicEnemySMAX` on CPU
-//! (`benches/smax_rate.py`: jit + vmap over 256 envs, random actions) run with the Python
-//! in `$JAXMARL_PYTHON` (default `python3`) when it can import jaxmarl; otherwise that
-//! column says `skipped`.
+//! core) beside JaxMARL's `HeuristicEnemySMAX` on CPU (`benches/smax_rate.py`: jit + vmap
+//! over 256 envs, random actions) run with the Python in `$JAXMARL_PYTHON` (default
+//! `python3`) when it can import jaxmarl; otherwise that column says `skipped`. Each
+//! column counts the observation its learner consumes: "agtrl 1 core" is a step, the
+//! masks and the flat observations (SMAX's `unit_list`, what JaxMARL's `step` returns);
+//! "agtrl 1 core +entity" is what the AGTRL trainer computes per step with the entity
+//! view (agtrl-train's `EnvBatch::observe`): a step, the masks, the entity view (graph,
+//! rows, allow-masks) and the world state for the critic, without the flat observations,
+//! which it does not read.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -26,8 +31,20 @@ use agtrl_core::rng::Rng;
 use agtrl_env::vec_env::VecEnv;
 use agtrl_env::{EnvOptions, MultiAgentEnv, StepStatus, make_env};
 
-/// Agent-steps/s of one env on this thread; `entity` adds the entity view each step.
-fn single(name: &str, opts: &EnvOptions, entity: bool, budget: Duration) -> f64 {
+/// What [`single`] computes each step besides the step and the masks.
+#[derive(Clone, Copy, PartialEq)]
+enum Observe {
+    /// The flat observations.
+    Flat,
+    /// The flat observations and the entity view.
+    FlatEntity,
+    /// The entity view and the world state (the AGTRL trainer's step with the entity
+    /// view).
+    Trainer,
+}
+
+/// Agent-steps/s of one env on this thread, observing as `observe` says.
+fn single(name: &str, opts: &EnvOptions, observe: Observe, budget: Duration) -> f64 {
     let mut env = make_env(name, opts).expect("env");
     env.reset(0);
     let s = env.spec().clone();
@@ -36,6 +53,7 @@ fn single(name: &str, opts: &EnvOptions, entity: bool, budget: Duration) -> f64 
     let mut actions = vec![0usize; s.n_agents];
     let mut rewards = vec![0.0f32; s.n_agents];
     let mut obs = vec![0.0f32; s.n_agents * s.obs_dim];
+    let mut state = vec![0.0f32; s.state_dim];
     let mut rows = vec![0.0f32; s.n_agents * s.max_rows * s.feat_dim];
     let mut allow = vec![0u64; s.n_agents * s.max_rows];
     let mut steps = 0u64;
@@ -54,11 +72,16 @@ fn single(name: &str, opts: &EnvOptions, entity: bool, budget: Duration) -> f64 
                 };
             }
             let st = env.step_into(&actions, &mut rewards).expect("step");
-            env.flat_obs(&mut obs).expect("obs");
-            if entity {
+            if observe != Observe::Trainer {
+                env.flat_obs(&mut obs).expect("obs");
+            }
+            if observe != Observe::Flat {
                 env.entity_obs(&mut rows, &mut allow).expect("entity");
             }
-            black_box((&obs, &rows, &rewards));
+            if observe == Observe::Trainer {
+                env.state(&mut state).expect("state");
+            }
+            black_box((&obs, &rows, &state, &rewards));
             steps += 1;
             if st.done() {
                 episode += 1;
@@ -259,10 +282,10 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|");
     for (name, label, opts) in &cases {
-        let one = single(name, opts, false, budget);
+        let one = single(name, opts, Observe::Flat, budget);
         let vec1 = vectorised(name, opts, false, budget, 1);
         let all = vectorised(name, opts, false, budget, threads);
-        let one_e = single(name, opts, true, budget);
+        let one_e = single(name, opts, Observe::FlatEntity, budget);
         let all_e = vectorised(name, opts, true, budget, threads);
         let ratio = match (mpe2, label.as_str()) {
             (Some(m), "Spread N=3") => format!("{:.0}×", one / m),
@@ -281,32 +304,33 @@ fn main() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!();
     println!(
-        "SMAX env steps/s: agtrl one env on 1 core; jaxmarl HeuristicEnemySMAX jit + vmap 256 envs on all {cores} cores (per core = / {cores})"
+        "SMAX env steps/s: agtrl one env on 1 core (step + masks + flat obs; +entity = the AGTRL trainer's step: step + masks + entity view + state, no flat obs); jaxmarl HeuristicEnemySMAX step (with its flat obs) jit + vmap 256 envs on all {cores} cores (per core = / {cores})"
     );
     println!();
     println!(
-        "| map | agtrl 1 core | agtrl 1 core +entity | jaxmarl all cores | jaxmarl per core | agtrl +entity / jaxmarl per core |"
+        "| map | agtrl 1 core | agtrl 1 core +entity | jaxmarl all cores | jaxmarl per core | agtrl / jaxmarl per core | agtrl +entity / jaxmarl per core |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     for map in ["5m_vs_6m", "27m_vs_30m"] {
         let name = format!("smac:{map}");
         let n = make_env(&name, &EnvOptions::default())
             .expect("env")
             .spec()
             .n_agents as f64;
-        let plain = single(&name, &EnvOptions::default(), false, budget) / n;
-        let ent = single(&name, &EnvOptions::default(), true, budget) / n;
+        let plain = single(&name, &EnvOptions::default(), Observe::Flat, budget) / n;
+        let ent = single(&name, &EnvOptions::default(), Observe::Trainer, budget) / n;
         match jaxmarl_rate(map, if quick { 2.0 } else { 5.0 }) {
             Ok(j) => {
                 let per_core = j / cores as f64;
                 println!(
-                    "| {map} | {plain:.3e} | {ent:.3e} | {j:.3e} | {per_core:.3e} | {:.0}× |",
+                    "| {map} | {plain:.3e} | {ent:.3e} | {j:.3e} | {per_core:.3e} | {:.1}× | {:.1}× |",
+                    plain / per_core,
                     ent / per_core
                 );
             }
             Err(e) => {
                 eprintln!("jaxmarl column skipped: {e}");
-                println!("| {map} | {plain:.3e} | {ent:.3e} | skipped | skipped | - |");
+                println!("| {map} | {plain:.3e} | {ent:.3e} | skipped | skipped | - | - |");
             }
         }
     }
