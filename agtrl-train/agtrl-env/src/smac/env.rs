@@ -314,7 +314,13 @@ impl MultiAgentEnv for SmacEnv {
             .zip(&mut self.enemy_states)
             .enumerate()
         {
-            self.world.obs_into(na + e, &mut self.obs);
+            // A shooter's heuristic reads no block of its own team.
+            let w = &self.world;
+            if w.config().units.is_healer(w.state().types[na + e]) {
+                w.obs_into(na + e, &mut self.obs);
+            } else {
+                w.obs_other_team_into(na + e, &mut self.obs);
+            }
             let d = self.enemy.act(e, &self.obs, st, |vis, count| {
                 nth_set_bit(vis, rng.below(count))
             });

@@ -871,6 +871,26 @@ impl Smax {
     /// # Panics
     /// If `out` is not [`Smax::obs_size`] long or `i` is not a unit.
     pub fn obs_into(&self, i: usize, out: &mut [f32]) {
+        self.obs_slots_into(i, 0, out);
+    }
+
+    /// [`Smax::obs_into`] with the blocks of the unit's own team left at zero: all that
+    /// the heuristic of a unit that does not heal reads ([`heuristic`]), at about half the
+    /// cost on maps with large teams.
+    ///
+    /// # Panics
+    /// As [`Smax::obs_into`].
+    pub fn obs_other_team_into(&self, i: usize, out: &mut [f32]) {
+        let own_team = if i < self.n_allies {
+            self.n_allies
+        } else {
+            self.n_enemies
+        };
+        self.obs_slots_into(i, own_team - 1, out);
+    }
+
+    /// [`Smax::obs_into`] with the blocks of slots below `first` left at zero.
+    fn obs_slots_into(&self, i: usize, first: usize, out: &mut [f32]) {
         assert_eq!(out.len(), self.obs_size());
         out.iter_mut().for_each(|v| *v = 0.0);
         let s = &self.state;
@@ -885,7 +905,7 @@ impl Smax {
         let ally_i = i < self.n_allies;
         let recip_attack = self.n_allies == self.n_enemies;
         let uf = self.unit_features();
-        for k in 0..self.n_units() - 1 {
+        for k in first..self.n_units() - 1 {
             let j = self.observed_unit(i, k);
             let pj = s.pos[j];
             let (dx, dy) = (pj[0] - pi[0], pj[1] - pi[1]);
