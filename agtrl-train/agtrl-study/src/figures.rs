@@ -382,18 +382,7 @@ pub fn comm_graph(
     if views.is_empty() {
         return Err("no steps to draw".into());
     }
-    let panel = 420u32;
-    let root =
-        BitMapBackend::new(out, (panel * views.len() as u32, panel + 40)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    root.draw_text(
-        title,
-        &("sans-serif", 18).into_font().color(&BLACK),
-        (10, 8),
-    )
-    .map_err(e)?;
-    let body = root.margin(36, 0, 0, 0);
-    let panels = body.split_evenly((1, views.len()));
+    let (root, panels) = titled_row(out, 420, views.len(), title)?;
     for (area, v) in panels.iter().zip(views) {
         let w = v
             .weights
@@ -440,6 +429,28 @@ pub fn comm_graph(
     root.present().map_err(e)
 }
 
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// A white figure of `n` square panels of `side` pixels in a row under a one-line title:
+/// the whole area (to `present`) and the panels.
+fn titled_row<'a>(
+    out: &'a Path,
+    side: u32,
+    n: usize,
+    title: &str,
+) -> Result<(Area<'a>, Vec<Area<'a>>), String> {
+    let root = BitMapBackend::new(out, (side * n as u32, side + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    root.draw_text(
+        title,
+        &("sans-serif", 18).into_font().color(&BLACK),
+        (10, 8),
+    )
+    .map_err(e)?;
+    let panels = root.margin(36, 0, 0, 0).split_evenly((1, n));
+    Ok((root, panels))
+}
+
 /// One panel of [`trajectories`]: one policy's episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrajectoryPanel {
@@ -471,17 +482,8 @@ pub fn trajectories(panels: &[TrajectoryPanel], title: &str, out: &Path) -> Resu
         .fold(0.0f32, f32::max)
         .max(1e-3) as f64
         * 1.1;
-    let side = 460u32;
-    let root = BitMapBackend::new(out, (side * panels.len() as u32, side + 40)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    root.draw_text(
-        title,
-        &("sans-serif", 18).into_font().color(&BLACK),
-        (10, 8),
-    )
-    .map_err(e)?;
-    let body = root.margin(36, 0, 0, 0);
-    for (area, panel) in body.split_evenly((1, panels.len())).iter().zip(panels) {
+    let (root, areas) = titled_row(out, 460, panels.len(), title)?;
+    for (area, panel) in areas.iter().zip(panels) {
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 16))
             .margin(10)
