@@ -364,9 +364,48 @@ pub fn table(s: &Summaries) -> Vec<TableRow> {
     rows
 }
 
+/// The experiments of `members` tested under condition `c`: those with a result for every
+/// seed the reference has there (a run that failed, e.g. a diverged learner, has none), and
+/// the others with their seed counts, left out so that one method's failures do not shrink
+/// every comparison to the seeds all methods share.
+fn tested<'a>(
+    s: &Summaries,
+    members: &[&'a str],
+    reference: &str,
+    c: &str,
+) -> (Vec<&'a str>, Vec<(&'a str, usize)>) {
+    let seeds = |m: &str| -> Vec<u64> { values(s, m, c).into_iter().map(|(k, _)| k).collect() };
+    let want = seeds(reference);
+    let (mut yes, mut no) = (Vec::new(), Vec::new());
+    for &m in members {
+        let have = seeds(m);
+        if want.iter().all(|k| have.contains(k)) {
+            yes.push(m);
+        } else {
+            no.push((m, have.len()));
+        }
+    }
+    (yes, no)
+}
+
+/// The experiments of the reference's environment.
+fn env_members<'a>(s: &'a Summaries, reference: &str) -> Vec<&'a str> {
+    let env = s
+        .experiments
+        .iter()
+        .find(|e| e.name == reference)
+        .map(|e| e.env.as_str());
+    s.experiments
+        .iter()
+        .filter(|e| Some(e.env.as_str()) == env)
+        .map(|e| e.name.as_str())
+        .collect()
+}
+
 /// `agtrl stats` per condition: the reference against every other experiment of its
-/// environment, on the seeds every one of them has (at least 2; else the condition is
-/// left out). Higher return is better.
+/// environment that has every seed the reference has there (the others are left out and
+/// named in `table.md`), on those seeds (at least 2; else the condition is left out).
+/// Higher return is better.
 pub fn condition_stats(s: &Summaries) -> BTreeMap<String, Report> {
     let mut out = BTreeMap::new();
     let Some(reference) = &s.reference else {
@@ -387,6 +426,7 @@ pub fn condition_stats(s: &Summaries) -> BTreeMap<String, Report> {
         .map(|e| e.name.as_str())
         .collect();
     for c in &s.conditions {
+        let (members, _) = tested(s, &members, reference, c);
         let per: Vec<BTreeMap<u64, f64>> = members
             .iter()
             .map(|m| {
@@ -522,7 +562,9 @@ fn render_md(s: &Summaries, rows: &[TableRow], st: &BTreeMap<String, Report>) ->
              **with 5 seeds the smallest exact two-sided Wilcoxon p is 0.0625**, so p(W) < 0.05 cannot \
              occur with 5 seeds.\n\n"
         ));
+        let members = env_members(s, reference);
         for (c, r) in st {
+            let (_, left_out) = tested(s, &members, reference, c);
             out.push_str(&format!(
                 "### {c} ({} seeds; Friedman p {}; Nemenyi CD {})\n\n",
                 r.n_seeds,
@@ -544,6 +586,16 @@ fn render_md(s: &Summaries, rows: &[TableRow], st: &BTreeMap<String, Report>) ->
                     opt4(p.p_wilcoxon_min),
                     opt4(p.cohens_d),
                     f4(r.prob_improvement[&p.b])
+                ));
+            }
+            if !left_out.is_empty() {
+                let list: Vec<String> = left_out
+                    .iter()
+                    .map(|(m, n)| format!("`{m}` ({n} of {} seeds)", r.n_seeds))
+                    .collect();
+                out.push_str(&format!(
+                    "\nNot tested (runs missing, e.g. failed): {}.\n",
+                    list.join(", ")
                 ));
             }
             out.push('\n');

@@ -494,3 +494,41 @@ fn a_report_keeps_finished_runs_whose_folders_are_gone() {
             .is_empty()
     );
 }
+
+#[test]
+fn an_experiment_missing_seeds_is_left_out_of_the_tests_not_the_others() {
+    let t = tempfile::tempdir().expect("tmp");
+    let runs = t.path().join("runs");
+    copy_dir(&fixture().join("runs"), &runs);
+    let st = study();
+    let mut s = report::collect(&st, &st.plan(&runs).expect("plan"), &[]).expect("collect");
+    // A third experiment with both of agtrl's done seeds (a copy of mlp's runs), then mlp
+    // loses seed 2 (as a failed run would).
+    let mut info = s.experiments[1].clone();
+    info.name = "mlp2".into();
+    s.experiments.push(info);
+    let copies: Vec<_> = s
+        .runs
+        .iter()
+        .filter(|r| r.experiment == "mlp")
+        .cloned()
+        .map(|mut r| {
+            r.experiment = "mlp2".into();
+            r
+        })
+        .collect();
+    s.runs.extend(copies);
+    s.runs.retain(|r| !(r.experiment == "mlp" && r.seed == 2));
+    let st = report::condition_stats(&s);
+    let base = &st["base"];
+    assert_eq!(base.n_seeds, 2);
+    let others: Vec<&str> = base.pairwise.iter().map(|p| p.b.as_str()).collect();
+    assert_eq!(others, ["mlp2"], "mlp has one of agtrl's two seeds");
+    let dir = t.path().join("out");
+    report::write(&s, &dir).expect("write");
+    let md = std::fs::read_to_string(dir.join("table.md")).expect("md");
+    assert!(
+        md.contains("Not tested (runs missing, e.g. failed): `mlp` (1 of 2 seeds)."),
+        "{md}"
+    );
+}
