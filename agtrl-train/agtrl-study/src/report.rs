@@ -388,7 +388,7 @@ fn tested<'a>(
     (yes, no)
 }
 
-/// The experiments of the reference's environment.
+/// The experiments of the reference's environment (none if there is no such reference).
 fn env_members<'a>(s: &'a Summaries, reference: &str) -> Vec<&'a str> {
     let env = s
         .experiments
@@ -411,20 +411,7 @@ pub fn condition_stats(s: &Summaries) -> BTreeMap<String, Report> {
     let Some(reference) = &s.reference else {
         return out;
     };
-    let Some(env) = s
-        .experiments
-        .iter()
-        .find(|e| &e.name == reference)
-        .map(|e| &e.env)
-    else {
-        return out;
-    };
-    let members: Vec<&str> = s
-        .experiments
-        .iter()
-        .filter(|e| &e.env == env)
-        .map(|e| e.name.as_str())
-        .collect();
+    let members = env_members(s, reference);
     for c in &s.conditions {
         let (members, _) = tested(s, &members, reference, c);
         let per: Vec<BTreeMap<u64, f64>> = members
