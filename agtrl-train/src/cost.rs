@@ -2,8 +2,8 @@
 //!
 //! * **Training**: `agtrl train` runs as a child process for `steps` environment steps with
 //!   `RAYON_NUM_THREADS=1` (one core); its wall time, and its CPU time (user + system) and
-//!   peak resident set size (`VmHWM`, read every 20 ms) as the kernel reports them in
-//!   `/proc` (Linux), so the numbers include everything the run does: acting, learning,
+//!   peak resident set size as the kernel reports them for that process when it is reaped
+//!   (`wait4`, Unix), so the numbers include everything the run does: acting, learning,
 //!   checkpoints, the final model.
 //! * **Inference**: the run's final model, loaded as `agtrl eval` loads it (any learner),
 //!   times greedy Q values for one environment step of the whole team (a batch of `N`
@@ -61,80 +61,59 @@ pub struct CostRow {
     pub central_flops: usize,
 }
 
-/// What the kernel reports of a child, read from `/proc` while it runs.
+/// What the kernel reports of a child when it is reaped.
 struct ChildUsage {
     wall_s: f64,
     cpu_s: f64,
     max_rss_kib: u64,
 }
 
-/// How often the child's `/proc` entries are read.
-const POLL: std::time::Duration = std::time::Duration::from_millis(20);
-
-/// Linux's `USER_HZ`, the unit of `/proc/<pid>/stat`'s CPU times (100 on every Linux ABI).
-const USER_HZ: f64 = 100.0;
-
-/// The child's peak RSS so far (`VmHWM`, KiB), absent once it has exited.
-fn read_hwm(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()
-}
-
-/// The child's state letter and CPU time (user + system, s) from `/proc/<pid>/stat`; a
-/// zombie (`Z`: exited, not yet reaped) still reports its final CPU time.
-fn read_stat(pid: u32) -> Option<(char, f64)> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Fields after the parenthesised command name: state is field 3, utime and stime 14, 15.
-    let rest = stat.get(stat.rfind(')')? + 2..)?;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let state = f.first()?.chars().next()?;
-    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some((state, ticks / USER_HZ))
-}
-
-/// Runs the child to its end: its peak RSS is the last `VmHWM` read (every [`POLL`]) before
-/// it exits, its CPU time the final one, read while it is a zombie, before it is reaped
-/// (Linux).
+/// Runs the child to its end and reaps it with `wait4`, which returns the child's own
+/// resource usage: CPU time (user + system, µs resolution) and peak resident set size,
+/// both exact for that one process (no polling, no clock-tick rounding).
+#[cfg(unix)]
+#[allow(unsafe_code)]
 fn run_child(cmd: &mut std::process::Command) -> anyhow::Result<ChildUsage> {
-    if !Path::new("/proc/self/stat").exists() {
-        bail!("agtrl cost reads the training process's usage from /proc (Linux only)");
-    }
     let t0 = Instant::now();
-    let mut child = cmd.spawn().context("cannot start agtrl train")?;
-    let pid = child.id();
-    let (mut hwm, mut cpu) = (0u64, 0.0f64);
-    loop {
-        if let Some(h) = read_hwm(pid) {
-            hwm = hwm.max(h);
+    let child = cmd.spawn().context("cannot start agtrl train")?;
+    let pid = libc::pid_t::try_from(child.id()).context("child pid out of range")?;
+    let mut status: libc::c_int = 0;
+    // SAFETY: an all-zero `rusage` is a valid value of that plain C struct.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let reaped = loop {
+        // SAFETY: `pid` is our own unreaped child (std's `Child` never waits on drop), and
+        // both pointers are to live, writable locals of the types `wait4` expects.
+        let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+        if r == -1 && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted {
+            continue;
         }
-        match read_stat(pid) {
-            Some((state, c)) => {
-                cpu = c;
-                if state == 'Z' || state == 'X' {
-                    break;
-                }
-            }
-            None => break,
-        }
-        std::thread::sleep(POLL);
-    }
+        break r;
+    };
     let wall_s = t0.elapsed().as_secs_f64();
-    let status = child.wait()?;
-    if !status.success() {
-        bail!("agtrl train failed ({status})");
+    if reaped != pid {
+        bail!(
+            "cannot wait for agtrl train: {}",
+            std::io::Error::last_os_error()
+        );
     }
+    if !libc::WIFEXITED(status) || libc::WEXITSTATUS(status) != 0 {
+        bail!("agtrl train failed (wait status {status:#x})");
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    // `ru_maxrss` is KiB on Linux and the BSDs, bytes on macOS.
+    let max_rss_kib = u64::try_from(usage.ru_maxrss).unwrap_or(0);
+    #[cfg(target_os = "macos")]
+    let max_rss_kib = max_rss_kib / 1024;
     Ok(ChildUsage {
         wall_s,
-        cpu_s: cpu,
-        max_rss_kib: hwm,
+        cpu_s: secs(usage.ru_utime) + secs(usage.ru_stime),
+        max_rss_kib,
     })
+}
+
+#[cfg(not(unix))]
+fn run_child(_cmd: &mut std::process::Command) -> anyhow::Result<ChildUsage> {
+    bail!("agtrl cost reads the training process's resource usage with wait4 (Unix only)")
 }
 
 /// Trains `algo` on `env` for `steps` steps in a child `agtrl train` (one core) into

@@ -39,7 +39,8 @@
 //! assert!(ppo.policy_tensors().iter().any(|t| t.name == "layers.0.self_attn.in_proj_weight"));
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: `cost` alone allows it, to reap its child with `wait4`.
+#![deny(unsafe_code)]
 #![deny(missing_docs)]
 
 pub mod backend;
