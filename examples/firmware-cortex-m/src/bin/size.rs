@@ -14,7 +14,7 @@ use agtrl_core::quant::{Int8Scratch, QModel};
 use core::cell::RefCell;
 use cortex_m::interrupt::Mutex;
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::{debug, hio};
 
 /// Scratch rows (the capacity the size budget is stated for), hidden size, FFN width (also
 /// `>= feat_dim`), Q-value capacity.
@@ -50,19 +50,81 @@ static OBS: &[u8] = include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16_
 static SCRATCH: Mutex<RefCell<Int8Scratch<R, H, FFN>>> =
     Mutex::new(RefCell::new(Int8Scratch::new()));
 
-/// Q values as comma-separated f32 bit patterns (what the host compares).
-struct Bits<'a>(&'a [f32]);
+/// One output line, built in place and written with a single semihosting call: decimal and
+/// hex digits by hand, so that no `core::fmt` machinery is linked into the image.
+struct Line {
+    buf: [u8; 160],
+    len: usize,
+}
 
-impl core::fmt::Display for Bits<'_> {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        for (i, v) in self.0.iter().enumerate() {
-            if i > 0 {
-                f.write_str(",")?;
-            }
-            write!(f, "{:08x}", v.to_bits())?;
+impl Line {
+    const fn new() -> Self {
+        Self {
+            buf: [0; 160],
+            len: 0,
         }
-        Ok(())
     }
+
+    /// Appends `bytes` (dropped past the buffer's end, which no line here reaches).
+    fn put(&mut self, bytes: &[u8]) -> &mut Self {
+        for &b in bytes {
+            if let Some(slot) = self.buf.get_mut(self.len) {
+                *slot = b;
+                self.len += 1;
+            }
+        }
+        self
+    }
+
+    /// `v` in decimal.
+    fn dec(&mut self, v: usize) -> &mut Self {
+        let mut digits = [0u8; 20];
+        let (mut n, mut i) = (v, digits.len());
+        loop {
+            i -= 1;
+            digits[i] = b'0' + (n % 10) as u8;
+            n /= 10;
+            if n == 0 {
+                break;
+            }
+        }
+        self.put(&digits[i..])
+    }
+
+    /// `v` as eight lower-case hex digits (what `{:08x}` prints).
+    fn hex8(&mut self, v: u32) -> &mut Self {
+        let mut digits = [0u8; 8];
+        for (i, d) in digits.iter_mut().enumerate() {
+            let nib = (v >> (28 - 4 * i)) & 0xf;
+            *d = b"0123456789abcdef"[nib as usize];
+        }
+        self.put(&digits)
+    }
+
+    /// Q values as comma-separated f32 bit patterns (what the host compares).
+    fn bits(&mut self, q: &[f32]) -> &mut Self {
+        for (i, v) in q.iter().enumerate() {
+            if i > 0 {
+                self.put(b",");
+            }
+            self.hex8(v.to_bits());
+        }
+        self
+    }
+
+    /// Writes the line and a newline to the host's stdout.
+    fn send(&mut self) {
+        self.put(b"\n");
+        if let Ok(mut out) = hio::hstdout() {
+            let _ = out.write_all(self.buf.get(..self.len).unwrap_or(&[]));
+        }
+        self.len = 0;
+    }
+}
+
+/// Writes `s` and a newline.
+fn say(s: &str) {
+    Line::new().put(s.as_bytes()).send();
 }
 
 fn le_u32(b: &[u8], at: usize) -> u32 {
@@ -111,15 +173,15 @@ mod stack {
 fn main() -> ! {
     stack::paint();
     let ok = run();
-    hprintln!(
-        "AGTRL stack-total bytes={}",
-        stack::top().saturating_sub(stack::lowest_touched())
-    );
+    Line::new()
+        .put(b"AGTRL stack-total bytes=")
+        .dec(stack::top().saturating_sub(stack::lowest_touched()))
+        .send();
     if ok {
-        hprintln!("AGTRL done ok");
+        say("AGTRL done ok");
         debug::exit(debug::EXIT_SUCCESS);
     } else {
-        hprintln!("AGTRL done FAILED");
+        say("AGTRL done FAILED");
         debug::exit(debug::EXIT_FAILURE);
     }
     loop {
@@ -130,22 +192,28 @@ fn main() -> ! {
 #[inline(never)]
 fn run() -> bool {
     // The image has no interrupts; the critical section only hands out the scratch.
-    cortex_m::interrupt::free(|cs| run_with(&mut SCRATCH.borrow(cs).borrow_mut()))
+    // `try_borrow_mut`: the one borrow cannot fail, and no panic path is linked for it.
+    cortex_m::interrupt::free(|cs| {
+        SCRATCH
+            .borrow(cs)
+            .try_borrow_mut()
+            .is_ok_and(|mut s| run_with(&mut s))
+    })
 }
 
 fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
     // The container and the int8 loader directly (what `Model::from_bytes` does for an int8
     // file), so that the f32 loader is not linked in.
     let Ok(container) = Container::parse(MODEL) else {
-        hprintln!("AGTRL error prec=int8n: bad container");
+        say("AGTRL error prec=int8n: bad container");
         return false;
     };
     if container.precision() != Precision::Int8IntNorm || container.config().validate().is_err() {
-        hprintln!("AGTRL error prec=int8n: not a valid int-norm model");
+        say("AGTRL error prec=int8n: not a valid int-norm model");
         return false;
     }
     let Ok(q) = QModel::from_container(&container) else {
-        hprintln!("AGTRL error prec=int8n: int8 tensors do not validate");
+        say("AGTRL error prec=int8n: int8 tensors do not validate");
         return false;
     };
     let (steps, rows, f) = (
@@ -154,7 +222,7 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         le_u32(OBS, 16) as usize,
     );
     if OBS.get(..4) != Some(b"AGOB") || rows > MAX_ROWS || f > MAX_F {
-        hprintln!("AGTRL error bad observation file");
+        say("AGTRL error bad observation file");
         return false;
     }
     let n_act = q.config().n_actions.min(A);
@@ -181,16 +249,25 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         );
         match (r, masked_argmax(&qv[..n_act], None)) {
             (Ok(()), Some(greedy)) => {
-                hprintln!(
-                    "AGTRL step prec=int8n rows={} k={} region=0 greedy={} q={}",
-                    rows,
-                    k,
-                    greedy,
-                    Bits(&qv[..n_act])
-                );
+                Line::new()
+                    .put(b"AGTRL step prec=int8n rows=")
+                    .dec(rows)
+                    .put(b" k=")
+                    .dec(k)
+                    .put(b" region=0 greedy=")
+                    .dec(greedy)
+                    .put(b" q=")
+                    .bits(&qv[..n_act])
+                    .send();
             }
             _ => {
-                hprintln!("AGTRL error prec=int8n rows={} k={} step failed", rows, k);
+                Line::new()
+                    .put(b"AGTRL error prec=int8n rows=")
+                    .dec(rows)
+                    .put(b" k=")
+                    .dec(k)
+                    .put(b" step failed")
+                    .send();
                 ok = false;
             }
         }
