@@ -47,7 +47,7 @@ pub const LN_EPS: f32 = 1e-5;
 /// Attention outputs accumulated per pass over the keys in `p·v`.
 const PV_LANES: usize = 8;
 
-impl<'a> QModel<'a> {
+impl<'a, const L: usize> QModel<'a, L> {
     /// The forward pass: `rows` observation rows (`obs` is `rows × feat_dim`, row 0 = self),
     /// `allow[j]` bit `k` ⇔ row `j` may attend to row `k`, into `q_out[..n_actions]` (f32 Q
     /// values). `residual` are two f32 `[R][H]` buffers (the f32 scratch's, unused by int8
@@ -88,7 +88,7 @@ impl<'a> QModel<'a> {
         probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
         let (a, b) = residual;
-        self.run(obs, allow, s, (&mut a[..], &mut b[..]), q_out, probe)
+        self.run::<R, H, F, false>(obs, allow, s, (&mut a[..], &mut b[..]), q_out, probe)
     }
 
     /// The int-norm forward pass ([`crate::format::Precision::Int8IntNorm`] models) without
@@ -106,13 +106,16 @@ impl<'a> QModel<'a> {
         q_out: &mut [f32],
         probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
-        if !self.int_norm {
+        if !self.int_norm || matches!(self.config.attention, AttentionKind::Mean) {
             return Err(ScratchShortfall::Residual);
         }
-        self.run(obs, allow, s, (&mut [], &mut []), q_out, probe)
+        self.run::<R, H, F, true>(obs, allow, s, (&mut [], &mut []), q_out, probe)
     }
 
-    fn run<const R: usize, const H: usize, const F: usize>(
+    /// The pass of both entry points. `INT_ONLY` (the int-norm entry point, whose model the
+    /// caller has checked to be int-norm and not [`AttentionKind::Mean`]) fixes the scheme at
+    /// compile time, so that instantiation holds no f32 LayerNorm, softmax or residual code.
+    fn run<const R: usize, const H: usize, const F: usize, const INT_ONLY: bool>(
         &self,
         obs: &[f32],
         allow: &[u64],
@@ -122,6 +125,7 @@ impl<'a> QModel<'a> {
         probe: &mut impl FnMut(Phase),
     ) -> Result<(), ScratchShortfall> {
         let cfg = &self.config;
+        let int_norm = INT_ONLY || self.int_norm;
         let (d, h) = (cfg.feat_dim, cfg.hidden);
         let rows = allow.len().min(MAX_ROWS);
         if rows > R {
@@ -164,7 +168,7 @@ impl<'a> QModel<'a> {
         let a_in = self.activation(ActPoint::Input);
         let a_emb = self.activation(ActPoint::Embed);
         let emb = &self.embed;
-        let f32_res = !self.int_norm;
+        let f32_res = !int_norm;
         let per_block = (ffn.len() / d.max(1)).max(1);
         for r0 in (0..rows).step_by(per_block) {
             let n = (rows - r0).min(per_block);
@@ -232,6 +236,10 @@ impl<'a> QModel<'a> {
             // 2. Mixing sub-layer → `q` holds `mix` afterwards.
             match cfg.attention {
                 AttentionKind::Mean => {
+                    if INT_ONLY {
+                        // Never taken: `forward_int_norm` declines Mean models on entry.
+                        return Err(ScratchShortfall::Residual);
+                    }
                     // a_v = h_v + mean_{u ∈ N(v)} h_u (f32), quantized to the context point.
                     for (i, mask) in allow.iter().enumerate().take(out_rows) {
                         let others = mask & !(1u64 << i) & row_mask(rows);
@@ -275,16 +283,19 @@ impl<'a> QModel<'a> {
                         [a_q, a_k, a_v],
                     );
                     probe(Phase::Attention);
-                    let alpha = a_q.scale * a_k.scale / libm::sqrtf(dh as f32);
                     let uniform = matches!(cfg.attention, AttentionKind::Uniform);
+                    // The f32 softmax's score scale (unused by the integer softmax).
+                    let alpha = if int_norm || uniform {
+                        0.0
+                    } else {
+                        a_q.scale * a_k.scale / libm::sqrtf(dh as f32)
+                    };
                     // 16-bit query and key points (zero point 0): the scores run on SMLALD.
                     let zp0 = a_q.zero_point == 0 && a_k.zero_point == 0;
                     let QuantizedMultiplier { multiplier, shift } = layer.ctx_requant;
                     let ctx_rq = Requant::new(multiplier, shift);
                     let mut probs = [0i32; MAX_ROWS];
                     let mut z = [0f32; MAX_ROWS];
-                    // Int-norm files: integer softmax (uniform attention is integer already).
-                    let int_softmax = self.int_norm && !uniform;
                     let score_rq =
                         Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
                     for hd in 0..heads {
@@ -311,7 +322,10 @@ impl<'a> QModel<'a> {
                                     acc
                                 }
                             };
-                            if int_softmax {
+                            if uniform {
+                                uniform_probs(mask, rows, &mut probs);
+                            } else if int_norm {
+                                // Int-norm files: the integer softmax.
                                 attention_probs_int(
                                     mask,
                                     rows,
@@ -325,7 +339,6 @@ impl<'a> QModel<'a> {
                                 attention_probs(
                                     mask,
                                     rows,
-                                    uniform,
                                     |j| i64_to_f32(score(j)) * alpha,
                                     &mut z,
                                     &mut probs,
@@ -355,7 +368,7 @@ impl<'a> QModel<'a> {
             // 3. norm1(x + mix) → `k`.
             let a_n1 = pt(LayerPoint::Norm1);
             probe(Phase::Norm);
-            if self.int_norm {
+            if int_norm {
                 let o = norm_out(a_n1, layer.norm_shift[0]);
                 let gb = (layer.norms_int[0], layer.norms_int[1]);
                 let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
@@ -392,7 +405,7 @@ impl<'a> QModel<'a> {
             }
             // 5. norm2(norm1 + ffn) → `x`, the next layer's input.
             probe(Phase::Norm);
-            if self.int_norm {
+            if int_norm {
                 let o = norm_out(pt(LayerPoint::Norm2), layer.norm_shift[1]);
                 let gb = (layer.norms_int[2], layer.norms_int[3]);
                 let tmp = bytemuck::cast_slice_mut::<f32, i32>(&mut row_f32[..]);
@@ -624,11 +637,10 @@ fn pv_accumulate(
 
 /// Attention probabilities of one query row as Q15 integers: `probs[j] = round(p_j × 2^15)` for
 /// allowed keys `j`, exactly `0` for blocked ones (entries `j >= rows` are left as they are). Softmax in f32 (max-subtracted, `libm::expf`,
-/// keys in ascending order), or `1/n` for uniform attention.
+/// keys in ascending order); [`uniform_probs`] for uniform attention.
 fn attention_probs(
     mask: u64,
     rows: usize,
-    uniform: bool,
     score: impl Fn(usize) -> f32,
     z: &mut [f32; MAX_ROWS],
     probs: &mut [i32; MAX_ROWS],
@@ -638,21 +650,11 @@ fn attention_probs(
     for p in probs.iter_mut().take(rows) {
         *p = 0;
     }
-    let n = mask.count_ones();
-    if n == 0 {
+    if mask == 0 {
         return;
     }
     // Only the allowed keys are visited (their bits, in ascending order, as before).
     let mask = mask & row_mask(rows);
-    if uniform {
-        let p = (PROB_ONE + (n as i32) / 2) / n as i32;
-        for j in MaskBits::new(mask) {
-            if let Some(pj) = probs.get_mut(j) {
-                *pj = p;
-            }
-        }
-        return;
-    }
     let mut max = f32::NEG_INFINITY;
     for j in MaskBits::new(mask) {
         if let Some(zj) = z.get_mut(j) {
@@ -679,6 +681,25 @@ fn attention_probs(
         }
     }
     probe(Phase::Attention);
+}
+
+/// Uniform attention's probabilities of one query row: `round(2^15 / n)` for each of the `n`
+/// allowed keys (`n` counted over the whole mask), exactly `0` for blocked ones (entries
+/// `j >= rows` are left as they are). Integer, so both schemes share it.
+fn uniform_probs(mask: u64, rows: usize, probs: &mut [i32; MAX_ROWS]) {
+    for p in probs.iter_mut().take(rows) {
+        *p = 0;
+    }
+    let n = mask.count_ones();
+    if n == 0 {
+        return;
+    }
+    let p = (PROB_ONE + (n as i32) / 2) / n as i32;
+    for j in MaskBits::new(mask & row_mask(rows)) {
+        if let Some(pj) = probs.get_mut(j) {
+            *pj = p;
+        }
+    }
 }
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
