@@ -129,6 +129,14 @@ pub enum QuantLoadError {
     /// Int-norm file with [`crate::config::AttentionKind::Mean`], which the integer scheme does
     /// not cover (its mean aggregation runs on the f32 residual).
     IntNormMean,
+    /// The config has more layers than the [`super::QModel`]'s capacity `L`
+    /// ([`super::QModel::from_container_with_capacity`]).
+    TooManyLayers {
+        /// Layers in the config.
+        layers: u32,
+        /// Layer slots of the model type.
+        capacity: u32,
+    },
 }
 
 impl fmt::Display for QuantLoadError {
@@ -206,6 +214,10 @@ impl fmt::Display for QuantLoadError {
             Self::IntNormMean => {
                 f.write_str("integer LayerNorm / softmax is not available for mean attention")
             }
+            Self::TooManyLayers { layers, capacity } => write!(
+                f,
+                "the model has {layers} layers, more than the {capacity} this QModel holds"
+            ),
         }
     }
 }
@@ -231,7 +243,8 @@ pub enum ScratchShortfall {
         /// Width needed.
         needed: usize,
     },
-    /// [`super::QModel::forward_int_norm`] was given a float-norm model, which needs the f32
-    /// residual buffers of [`super::QModel::forward`].
+    /// [`super::QModel::forward_int_norm`] was given a float-norm model (or a mean-attention
+    /// one, which no int-norm file is), which needs the f32 residual buffers of
+    /// [`super::QModel::forward`].
     Residual,
 }

@@ -82,13 +82,19 @@ pub struct QLayer<'a> {
     pub score_rq: QuantizedMultiplier,
 }
 
-/// A validated zero-copy view of an int8 network (built once at load).
+/// A validated zero-copy view of an int8 network (built once at load) with room for `L`
+/// layers.
+///
+/// `L` defaults to [`MAX_LAYERS`], which holds every valid config
+/// ([`QModel::from_container`]); a firmware that knows its model can hold exactly its layer
+/// count ([`QModel::from_container_with_capacity`]): each slot is a [`QLayer`], a few hundred
+/// bytes of RAM wherever the model is held (and built, on the loader's stack).
 #[derive(Clone, Copy, Debug)]
-pub struct QModel<'a> {
+pub struct QModel<'a, const L: usize = MAX_LAYERS> {
     pub(super) config: ModelConfig,
     pub(super) acts: LeF32<'a>,
     pub(super) embed: QEmbed<'a>,
-    pub(super) layers: [QLayer<'a>; MAX_LAYERS],
+    pub(super) layers: [QLayer<'a>; L],
     pub(super) head: QLinear<'a>,
     pub(super) int_norm: bool,
 }
@@ -115,18 +121,41 @@ fn check_scale(tensor: QTensor, element: usize, s: f32) -> Result<(), QuantLoadE
 }
 
 impl<'a> QModel<'a> {
-    /// Validates an int8 container (its precision tag already read as `Int8` and its config
-    /// already validated): the exact tensor set, every dtype and shape, every scale (finite,
-    /// `> 0`), every zero point, every `(multiplier, shift)` (canonical and equal to what the
-    /// stored scales give), every bias bound and every LayerNorm parameter.
+    /// Validates an int8 container (its precision tag already read as `Int8` or
+    /// `Int8IntNorm` and its config already validated) into a model with [`MAX_LAYERS`] layer
+    /// slots, enough for every valid config; see
+    /// [`QModel::from_container_with_capacity`] for the checks.
     ///
     /// # Errors
     /// The first [`QuantLoadError`] found.
+    #[inline]
+    pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
+        Self::from_container_with_capacity(c)
+    }
+}
+
+impl<'a, const L: usize> QModel<'a, L> {
+    /// Validates an int8 container (its precision tag already read as `Int8` and its config
+    /// already validated): the exact tensor set, every dtype and shape, every scale (finite,
+    /// `> 0`), every zero point, every `(multiplier, shift)` (canonical and equal to what the
+    /// stored scales give), every bias bound and every LayerNorm parameter; into a model with
+    /// `L` layer slots (`QModel::<'_, 2>::from_container_with_capacity(&c)` for the paper's
+    /// network).
+    ///
+    /// # Errors
+    /// [`QuantLoadError::TooManyLayers`] when the config has more than `L` layers, else the
+    /// first [`QuantLoadError`] found.
     // Not inlined into `Model::from_bytes`: its frame (the model under construction and the
     // validation's temporaries) then never adds to the f32 loader's on the stack.
     #[inline(never)]
-    pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
+    pub fn from_container_with_capacity(c: &Container<'a>) -> Result<Self, QuantLoadError> {
         let config = *c.config();
+        if config.layers > L {
+            return Err(QuantLoadError::TooManyLayers {
+                layers: config.layers as u32,
+                capacity: L as u32,
+            });
+        }
         let int_norm = c.precision() == Precision::Int8IntNorm;
         if int_norm && matches!(config.attention, AttentionKind::Mean) {
             return Err(QuantLoadError::IntNormMean);
@@ -196,7 +225,7 @@ impl<'a> QModel<'a> {
             config,
             acts,
             embed: QEmbed::default(),
-            layers: [QLayer::default(); MAX_LAYERS],
+            layers: [QLayer::default(); L],
             head: QLinear::default(),
             int_norm,
         };
@@ -306,7 +335,7 @@ impl<'a> QModel<'a> {
             .layers
             .iter_mut()
             .enumerate()
-            .take(config.layers.min(MAX_LAYERS))
+            .take(config.layers.min(L))
         {
             if int_norm {
                 let shifts = LeI32s(get(QTensor::NormShifts)?);

@@ -10,6 +10,7 @@
 
 use agtrl_core::kernels::masked_argmax;
 use agtrl_core::format::{Container, Precision};
+use agtrl_core::le::LeF32;
 use agtrl_core::quant::{Int8Scratch, QModel};
 use core::cell::RefCell;
 use cortex_m::interrupt::Mutex;
@@ -22,8 +23,9 @@ const R: usize = 32;
 const H: usize = 32;
 const FFN: usize = 64;
 const A: usize = 8;
-/// Largest features per row and rows of the recorded observations.
-const MAX_F: usize = 16;
+/// Layer slots of the loaded model: the paper's two blocks (a model with more does not load).
+const LAYERS: usize = 2;
+/// Largest rows of the recorded observations.
 const MAX_ROWS: usize = 16;
 
 #[repr(C)]
@@ -42,8 +44,15 @@ static MODEL: &[u8] = {
 };
 #[cfg(not(agtrl_intnorm))]
 static MODEL: &[u8] = &[];
-/// One recorded R = 16 step (`agtrl-fw-host gen` writes it beside the full set).
-static OBS: &[u8] = include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16_first.bin"));
+/// One recorded R = 16 step (`agtrl-fw-host gen` writes it beside the full set), 16-byte
+/// aligned so that its f32 rows are read in place (no copy on the stack).
+static OBS: &[u8] = {
+    static ALIGNED: &AlignedAs<u128, [u8]> = &AlignedAs {
+        _align: [],
+        bytes: *include_bytes!(concat!(env!("AGTRL_FW_DATA_DIR"), "/obs_r16_first.bin")),
+    };
+    &ALIGNED.bytes
+};
 
 /// The scratch, const-initialised in `.bss` (a `singleton!` would build its 11 KiB on the
 /// stack first and move it).
@@ -212,7 +221,7 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         say("AGTRL error prec=int8n: not a valid int-norm model");
         return false;
     }
-    let Ok(q) = QModel::from_container(&container) else {
+    let Ok(q) = QModel::<'_, LAYERS>::from_container_with_capacity(&container) else {
         say("AGTRL error prec=int8n: int8 tensors do not validate");
         return false;
     };
@@ -221,27 +230,34 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         le_u32(OBS, 12) as usize,
         le_u32(OBS, 16) as usize,
     );
-    if OBS.get(..4) != Some(b"AGOB") || rows > MAX_ROWS || f > MAX_F {
+    if OBS.get(..4) != Some(b"AGOB") || rows > MAX_ROWS {
         say("AGTRL error bad observation file");
         return false;
     }
     let n_act = q.config().n_actions.min(A);
     let mut ok = true;
     for k in 0..steps {
-        let mut obs = [0f32; MAX_ROWS * MAX_F];
-        let mut allow = [0u64; MAX_ROWS];
+        // The step's `rows × f` f32 features, in place (4-aligned: the file is, and every
+        // record starts at a multiple of 4), then its `rows` u64 masks, copied (8-aligned
+        // only by chance).
         let mut at = 20 + k * (rows * f * 4 + rows * 8);
-        for o in obs.iter_mut().take(rows * f) {
-            *o = f32::from_bits(le_u32(OBS, at));
-            at += 4;
-        }
+        let obs = OBS
+            .get(at..at + rows * f * 4)
+            .and_then(LeF32::new)
+            .and_then(|v| v.as_f32s());
+        let Some(obs) = obs else {
+            say("AGTRL error bad observation file");
+            return false;
+        };
+        at += rows * f * 4;
+        let mut allow = [0u64; MAX_ROWS];
         for m in allow.iter_mut().take(rows) {
             *m = u64::from(le_u32(OBS, at)) | u64::from(le_u32(OBS, at + 4)) << 32;
             at += 8;
         }
         let mut qv = [0f32; A];
         let r = q.forward_int_norm(
-            &obs[..rows * f],
+            obs,
             &allow[..rows],
             scratch,
             &mut qv[..n_act],
