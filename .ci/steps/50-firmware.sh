@@ -73,7 +73,8 @@ run_size() {
     local target=$1 key=$2
     echo "--- size-only firmware $target ($key)"
     (cd "$fw" && AGTRL_FW_DATA="$work/data" CARGO_TARGET_DIR="$work/fw-target" \
-        cargo build --profile size --target "$target" --bin agtrl-firmware-size --no-default-features) \
+        cargo build --profile size --target "$target" --bin agtrl-firmware-size \
+        --no-default-features --features small) \
         || fail "building the size-only firmware for $target"
     local elf=$work/fw-target/$target/size/agtrl-firmware-size
     local log=$work/qemu-$key.log

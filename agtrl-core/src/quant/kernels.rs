@@ -498,8 +498,8 @@ impl LinearQ<'_> {
     /// When `in_features` is a multiple of 4 and every tensor is long enough (always, on a
     /// validated model) the work runs channel by channel as 4-row tiles over whole words, with
     /// each channel's bias and requantization read once per call instead of once per output;
-    /// otherwise it
-    /// falls back to the general tile walk. Processes `min(rows, input.len() / in_features)`
+    /// otherwise (and always with the crate's `small` feature, which keeps one copy of the
+    /// loops for code size) it runs the general tile walk. Processes `min(rows, input.len() / in_features)`
     /// rows; outputs that fall outside `out.buf` are dropped.
     pub fn requant_i16(
         &self,
@@ -530,7 +530,9 @@ impl LinearQ<'_> {
         {
             return;
         }
-        if !fast || c0 >= end {
+        // The `small` feature (code size first) takes the general tile walk for every layer:
+        // one copy of the loops instead of one per input width.
+        if !fast || c0 >= end || cfg!(feature = "small") {
             let (lin, c0) = (*self, c0);
             self.tiles(input, rows, channels, |r, c, acc| {
                 out.put(r, c - c0, lin.rescale(acc, c));
