@@ -103,6 +103,53 @@ fn find<'a>(c: &Container<'a>, t: QTensor) -> Option<TensorView<'a>> {
     c.tensors().find(|v| parse_int8_name(v.name) == Some(t))
 }
 
+/// Steps 1 and 2 of [`QModel::from_container_with_capacity`]: the table holds exactly the
+/// tensors of an int8 network with `config` (no unknown names, no duplicates), each with the
+/// expected dtype and shape.
+#[inline(never)]
+fn check_tensor_set(
+    c: &Container<'_>,
+    config: &ModelConfig,
+    int_norm: bool,
+) -> Result<(), QuantLoadError> {
+    let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
+    // 1. The table holds exactly the expected set: no unknown names, no duplicates.
+    for (index, v) in c.tensors().enumerate() {
+        let known = parse_int8_name(v.name)
+            .filter(|t| expected_int8_tensors(config).any(|(e, _, _)| e == *t));
+        let Some(t) = known else {
+            return Err(QuantLoadError::Unknown {
+                index: index as u32,
+            });
+        };
+        if c.tensors()
+            .take(index)
+            .any(|w| parse_int8_name(w.name) == Some(t))
+        {
+            return Err(QuantLoadError::Duplicate(t));
+        }
+    }
+    // 2. Every expected tensor present with the right dtype and shape.
+    for (t, dtype, shape) in expected_int8_tensors(config) {
+        let v = find(c, t).ok_or(QuantLoadError::Missing(t))?;
+        if v.dtype != dtype {
+            return Err(QuantLoadError::WrongDtype {
+                tensor: t,
+                expected: dtype,
+                found: v.dtype,
+            });
+        }
+        if v.shape != shape {
+            return Err(QuantLoadError::ShapeMismatch {
+                tensor: t,
+                expected: shape,
+                found: v.shape,
+            });
+        }
+    }
+    Ok(())
+}
+
 fn check_scale(tensor: QTensor, element: usize, s: f32) -> Result<(), QuantLoadError> {
     let problem = if !s.is_finite() {
         ScaleProblem::NonFinite
@@ -160,41 +207,20 @@ impl<'a, const L: usize> QModel<'a, L> {
         if int_norm && matches!(config.attention, AttentionKind::Mean) {
             return Err(QuantLoadError::IntNormMean);
         }
-        let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
-        // 1. The table holds exactly the expected set: no unknown names, no duplicates.
-        for (index, v) in c.tensors().enumerate() {
-            let known = parse_int8_name(v.name)
-                .filter(|t| expected_int8_tensors(&config).any(|(e, _, _)| e == *t));
-            let Some(t) = known else {
-                return Err(QuantLoadError::Unknown {
-                    index: index as u32,
-                });
-            };
-            if c.tensors()
-                .take(index)
-                .any(|w| parse_int8_name(w.name) == Some(t))
-            {
-                return Err(QuantLoadError::Duplicate(t));
-            }
-        }
-        // 2. Every expected tensor present with the right dtype and shape.
-        for (t, dtype, shape) in expected_int8_tensors(&config) {
-            let v = find(c, t).ok_or(QuantLoadError::Missing(t))?;
-            if v.dtype != dtype {
-                return Err(QuantLoadError::WrongDtype {
-                    tensor: t,
-                    expected: dtype,
-                    found: v.dtype,
-                });
-            }
-            if v.shape != shape {
-                return Err(QuantLoadError::ShapeMismatch {
-                    tensor: t,
-                    expected: shape,
-                    found: v.shape,
-                });
-            }
-        }
+        // 1.–2. The tensor set, dtypes and shapes; then the model. Two calls, not inlined, so
+        // that the first one's iterator state has left the stack when the model is built.
+        check_tensor_set(c, &config, int_norm)?;
+        Self::build(c, config, int_norm)
+    }
+
+    /// Steps 3–5 of [`QModel::from_container_with_capacity`], on a table that has passed
+    /// steps 1–2 ([`check_tensor_set`]).
+    #[inline(never)]
+    fn build(
+        c: &Container<'a>,
+        config: ModelConfig,
+        int_norm: bool,
+    ) -> Result<Self, QuantLoadError> {
         let get = |t: QTensor| find(c, t).map(|v| v.data).ok_or(QuantLoadError::Missing(t));
         // 3. Activation scales, zero points and widths.
         let acts = LeF32::new(get(QTensor::Activations)?).unwrap_or_default();

@@ -234,61 +234,73 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         say("AGTRL error bad observation file");
         return false;
     }
-    let n_act = q.config().n_actions.min(A);
     let mut ok = true;
     for k in 0..steps {
-        // The step's `rows × f` f32 features, in place (4-aligned: the file is, and every
-        // record starts at a multiple of 4), then its `rows` u64 masks, copied (8-aligned
-        // only by chance).
-        let mut at = 20 + k * (rows * f * 4 + rows * 8);
-        let obs = OBS
-            .get(at..at + rows * f * 4)
-            .and_then(LeF32::new)
-            .and_then(|v| v.as_f32s());
-        let Some(obs) = obs else {
-            say("AGTRL error bad observation file");
-            return false;
-        };
-        at += rows * f * 4;
-        let mut allow = [0u64; MAX_ROWS];
-        for m in allow.iter_mut().take(rows) {
-            *m = u64::from(le_u32(OBS, at)) | u64::from(le_u32(OBS, at + 4)) << 32;
-            at += 8;
-        }
-        let mut qv = [0f32; A];
-        let r = q.forward_int_norm(
-            obs,
-            &allow[..rows],
-            scratch,
-            &mut qv[..n_act],
-            &mut |_| {},
-        );
-        match (r, masked_argmax(&qv[..n_act], None)) {
-            (Ok(()), Some(greedy)) => {
-                Line::new()
-                    .put(b"AGTRL step prec=int8n rows=")
-                    .dec(rows)
-                    .put(b" k=")
-                    .dec(k)
-                    .put(b" region=0 greedy=")
-                    .dec(greedy)
-                    .put(b" q=")
-                    .bits(&qv[..n_act])
-                    .send();
-            }
-            _ => {
-                Line::new()
-                    .put(b"AGTRL error prec=int8n rows=")
-                    .dec(rows)
-                    .put(b" k=")
-                    .dec(k)
-                    .put(b" step failed")
-                    .send();
-                ok = false;
-            }
-        }
+        ok &= step(&q, scratch, k, (rows, f));
     }
     ok
+}
+
+/// Step `k` of the recorded observations (`rows` rows of `f` features) through the model, its
+/// line printed. Not inlined: the forward pass's locals are not on the stack while the model
+/// loads, nor the loader's while it runs.
+#[inline(never)]
+fn step(
+    q: &QModel<'_, LAYERS>,
+    scratch: &mut Int8Scratch<R, H, FFN>,
+    k: usize,
+    (rows, f): (usize, usize),
+) -> bool {
+    // The step's `rows × f` f32 features, in place (4-aligned: the file is, and every record
+    // starts at a multiple of 4), then its `rows` u64 masks, copied (8-aligned only by chance).
+    let mut at = 20 + k * (rows * f * 4 + rows * 8);
+    let obs = OBS
+        .get(at..at + rows * f * 4)
+        .and_then(LeF32::new)
+        .and_then(|v| v.as_f32s());
+    let Some(obs) = obs else {
+        say("AGTRL error bad observation file");
+        return false;
+    };
+    at += rows * f * 4;
+    let mut allow = [0u64; MAX_ROWS];
+    for m in allow.iter_mut().take(rows) {
+        *m = u64::from(le_u32(OBS, at)) | u64::from(le_u32(OBS, at + 4)) << 32;
+        at += 8;
+    }
+    let n_act = q.config().n_actions.min(A);
+    let mut qv = [0f32; A];
+    let r = q.forward_int_norm(
+        obs,
+        allow.get(..rows).unwrap_or(&[]),
+        scratch,
+        &mut qv[..n_act],
+        &mut |_| {},
+    );
+    let mut line = Line::new();
+    match (r, masked_argmax(&qv[..n_act], None)) {
+        (Ok(()), Some(greedy)) => {
+            line.put(b"AGTRL step prec=int8n rows=")
+                .dec(rows)
+                .put(b" k=")
+                .dec(k)
+                .put(b" region=0 greedy=")
+                .dec(greedy)
+                .put(b" q=")
+                .bits(&qv[..n_act])
+                .send();
+            true
+        }
+        _ => {
+            line.put(b"AGTRL error prec=int8n rows=")
+                .dec(rows)
+                .put(b" k=")
+                .dec(k)
+                .put(b" step failed")
+                .send();
+            false
+        }
+    }
 }
 
 #[panic_handler]
