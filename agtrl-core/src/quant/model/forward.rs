@@ -821,7 +821,8 @@ fn layer_norm_rows_int(
         .zip(out.chunks_exact_mut(h.max(1)))
         .take(rows);
     // Aligned parameters (always, for a validated model in an aligned buffer): plain slices.
-    if let (Some(g), Some(b)) = (gain.as_i32s(), bias.as_i32s()) {
+    // The `small` feature keeps only the general loop below (one copy of the row code).
+    if let (false, Some(g), Some(b)) = (cfg!(feature = "small"), gain.as_i32s(), bias.as_i32s()) {
         for ((r, m), dst) in rows_io {
             let params = g.iter().copied().zip(b.iter().copied());
             layer_norm_row(p, (r, m), params, o, dst, tmp);
