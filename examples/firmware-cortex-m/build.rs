@@ -41,4 +41,5 @@ fn main() {
     }
     println!("cargo::rustc-env=AGTRL_FW_DATA_DIR={}", dir.display());
     println!("cargo::rerun-if-changed=memory.x");
+    println!("cargo::rustc-link-arg-bin=agtrl-firmware-size=--icf=all");
 }
