@@ -416,6 +416,20 @@ impl Crc32 {
     /// Feeds bytes.
     #[must_use]
     pub fn update(mut self, bytes: &[u8]) -> Self {
+        if cfg!(feature = "small") {
+            // Code size first: bit by bit, the table's own recurrence (no 1 KiB table).
+            for &b in bytes {
+                self.0 ^= u32::from(b);
+                for _ in 0..8 {
+                    self.0 = if self.0 & 1 != 0 {
+                        0xEDB8_8320 ^ (self.0 >> 1)
+                    } else {
+                        self.0 >> 1
+                    };
+                }
+            }
+            return self;
+        }
         for &b in bytes {
             let idx = ((self.0 ^ u32::from(b)) & 0xFF) as usize;
             self.0 = CRC_TABLE.get(idx).copied().unwrap_or(0) ^ (self.0 >> 8);
