@@ -322,10 +322,9 @@ impl<'a, const L: usize> QModel<'a, L> {
                                     acc
                                 }
                             };
-                            if uniform {
-                                uniform_probs(mask, rows, &mut probs);
-                            } else if int_norm {
-                                // Int-norm files: the integer softmax.
+                            if int_norm && !uniform {
+                                // Int-norm files: the integer softmax (uniform attention is
+                                // integer already).
                                 attention_probs_int(
                                     mask,
                                     rows,
@@ -336,9 +335,13 @@ impl<'a, const L: usize> QModel<'a, L> {
                                     probe,
                                 );
                             } else {
+                                // An int-norm model gets here only with uniform attention;
+                                // `|| int_norm` says so, which leaves the f32 softmax out of
+                                // `forward_int_norm`'s instantiation.
                                 attention_probs(
                                     mask,
                                     rows,
+                                    uniform || int_norm,
                                     |j| i64_to_f32(score(j)) * alpha,
                                     &mut z,
                                     &mut probs,
@@ -637,10 +640,11 @@ fn pv_accumulate(
 
 /// Attention probabilities of one query row as Q15 integers: `probs[j] = round(p_j × 2^15)` for
 /// allowed keys `j`, exactly `0` for blocked ones (entries `j >= rows` are left as they are). Softmax in f32 (max-subtracted, `libm::expf`,
-/// keys in ascending order); [`uniform_probs`] for uniform attention.
+/// keys in ascending order), or `1/n` for uniform attention.
 fn attention_probs(
     mask: u64,
     rows: usize,
+    uniform: bool,
     score: impl Fn(usize) -> f32,
     z: &mut [f32; MAX_ROWS],
     probs: &mut [i32; MAX_ROWS],
@@ -650,11 +654,21 @@ fn attention_probs(
     for p in probs.iter_mut().take(rows) {
         *p = 0;
     }
-    if mask == 0 {
+    let n = mask.count_ones();
+    if n == 0 {
         return;
     }
     // Only the allowed keys are visited (their bits, in ascending order, as before).
     let mask = mask & row_mask(rows);
+    if uniform {
+        let p = (PROB_ONE + (n as i32) / 2) / n as i32;
+        for j in MaskBits::new(mask) {
+            if let Some(pj) = probs.get_mut(j) {
+                *pj = p;
+            }
+        }
+        return;
+    }
     let mut max = f32::NEG_INFINITY;
     for j in MaskBits::new(mask) {
         if let Some(zj) = z.get_mut(j) {
@@ -681,25 +695,6 @@ fn attention_probs(
         }
     }
     probe(Phase::Attention);
-}
-
-/// Uniform attention's probabilities of one query row: `round(2^15 / n)` for each of the `n`
-/// allowed keys (`n` counted over the whole mask), exactly `0` for blocked ones (entries
-/// `j >= rows` are left as they are). Integer, so both schemes share it.
-fn uniform_probs(mask: u64, rows: usize, probs: &mut [i32; MAX_ROWS]) {
-    for p in probs.iter_mut().take(rows) {
-        *p = 0;
-    }
-    let n = mask.count_ones();
-    if n == 0 {
-        return;
-    }
-    let p = (PROB_ONE + (n as i32) / 2) / n as i32;
-    for j in MaskBits::new(mask & row_mask(rows)) {
-        if let Some(pj) = probs.get_mut(j) {
-            *pj = p;
-        }
-    }
 }
 
 /// `y = LayerNorm(residual + deq(b)) * gain + bias` per row, in f32; written to `out_f32` (the
