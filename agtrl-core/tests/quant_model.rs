@@ -187,3 +187,34 @@ fn tile_kernel_equals_scalar_reference() {
     }
     assert!(checked >= 5 * 5, "checked {checked}");
 }
+
+/// A `QModel` with room for exactly the file's layers (here 1) loads the same network as the
+/// default capacity: the int-norm pass gives the step's Q values bit for bit. One slot fewer is
+/// `TooManyLayers`, not a truncated network.
+#[test]
+fn layer_capacity_is_checked_and_changes_no_bit() {
+    use agtrl_core::format::Container;
+    use agtrl_core::quant::{Int8Scratch, QModel, QuantLoadError};
+    const INT_NORM: &[u8] = include_bytes!("../../agtrl-export/tests/fixtures/tiny.intnorm.agtrl");
+    let c = Container::parse(INT_NORM).unwrap();
+    assert_eq!(c.config().layers, 1);
+    let q1 = QModel::<'_, 1>::from_container_with_capacity(&c).unwrap();
+    assert_eq!(
+        QModel::<'_, 0>::from_container_with_capacity(&c).unwrap_err(),
+        QuantLoadError::TooManyLayers {
+            layers: 1,
+            capacity: 0
+        }
+    );
+    assert!(QModel::from_container(&c).is_ok());
+    let m = Model::from_bytes(INT_NORM).unwrap();
+    let mut s8: Box<Int8Scratch<16, 8, 16>> = Box::new(Int8Scratch::new());
+    for (obs, allow) in samples() {
+        let want = q_of(&m, &obs, &allow);
+        let mut got = vec![0f32; want.len()];
+        q1.forward_int_norm(&obs, &allow, &mut s8, &mut got, &mut |_| {})
+            .unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want));
+    }
+}
