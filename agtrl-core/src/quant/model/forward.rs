@@ -430,13 +430,25 @@ impl<'a, const L: usize> QModel<'a, L> {
         let a_last = self.activation(ActPoint::layer_input(cfg.layers));
         let row0 = x.get(..h).unwrap_or(&[]);
         let n = cfg.n_actions;
-        self.head
-            .linear
-            .for_each_acc_i16(row0, 1, 0..n, |_, c, acc| {
-                if let Some(out) = q_out.get_mut(c) {
-                    *out = acc as f32 * (a_last.scale * self.head.w_scale.at(c));
-                }
-            });
+        let head = |c: usize, acc: i32| acc as f32 * (a_last.scale * self.head.w_scale.at(c));
+        if cfg!(feature = "small") {
+            // One output at a time: no second copy of the tile walk.
+            for (c, out) in q_out
+                .iter_mut()
+                .enumerate()
+                .take(n.min(self.head.linear.out_features))
+            {
+                *out = head(c, self.head.linear.accumulate_i16(row0, c));
+            }
+        } else {
+            self.head
+                .linear
+                .for_each_acc_i16(row0, 1, 0..n, |_, c, acc| {
+                    if let Some(out) = q_out.get_mut(c) {
+                        *out = head(c, acc);
+                    }
+                });
+        }
         probe(Phase::Rest);
         Ok(())
     }
