@@ -221,7 +221,9 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
         say("AGTRL error prec=int8n: not a valid int-norm model");
         return false;
     }
-    let Ok(q) = QModel::<'_, LAYERS>::from_container_with_capacity(&container) else {
+    // Borrowed out of the result, not moved: no second copy of the model on the stack.
+    let loaded = QModel::<'_, LAYERS>::from_container_with_capacity(&container);
+    let Ok(q) = &loaded else {
         say("AGTRL error prec=int8n: int8 tensors do not validate");
         return false;
     };
@@ -236,7 +238,7 @@ fn run_with(scratch: &mut Int8Scratch<R, H, FFN>) -> bool {
     }
     let mut ok = true;
     for k in 0..steps {
-        ok &= step(&q, scratch, k, (rows, f));
+        ok &= step(q, scratch, k, (rows, f));
     }
     ok
 }
