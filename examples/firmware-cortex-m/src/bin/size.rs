@@ -8,8 +8,8 @@
 #![no_std]
 #![no_main]
 
-use agtrl_core::kernels::masked_argmax;
 use agtrl_core::format::{Container, Precision};
+use agtrl_core::kernels::masked_argmax;
 use agtrl_core::le::LeF32;
 use agtrl_core::quant::{Int8Scratch, QModel};
 use core::cell::RefCell;
