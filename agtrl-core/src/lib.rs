@@ -76,6 +76,12 @@
 //!   [`quant::dsp`] (the Armv7E-M assembly) and [`quant::model`], the int8 network in one file
 //!   per concern: its tensor schema (what the exporter writes), its load errors, the loader
 //!   into a validated [`quant::QModel`], the forward pass and the [`quant::Int8Scratch`].
+//!
+//! Cargo features, both off by default: `std` (host SIMD kernels chosen at run time, see
+//! [`simd`]) and `small` (code size first, for flash-bound firmware: the int8 linear layers
+//! run one general kernel, Armv7E-M targets the portable code instead of [`quant::dsp`]'s
+//! assembly blocks, a few other loops keep one copy, CRC-32 runs without its table; the same
+//! bits, more instructions per step).
 #![no_std]
 // `deny`, not `forbid`: quant::dsp alone allows it (register-only Armv7E-M asm).
 #![deny(unsafe_code)]

@@ -6,6 +6,7 @@
 //! `model_intnorm.agtrl` (the int-norm steps, `cfg(agtrl_intnorm)`).
 //! This script copies nothing and has no memory.x of its own: the crate-root `memory.x` is
 //! the only one.
+//! It also links the size-only image (`agtrl-firmware-size`) with identical-code folding.
 use std::path::PathBuf;
 
 fn main() {
@@ -41,5 +42,7 @@ fn main() {
     }
     println!("cargo::rustc-env=AGTRL_FW_DATA_DIR={}", dir.display());
     println!("cargo::rerun-if-changed=memory.x");
+    // The size-only image: fold identical functions at link time (rust-lld), a few hundred
+    // bytes of flash. That binary only; the main image's marker functions stay distinct.
     println!("cargo::rustc-link-arg-bin=agtrl-firmware-size=--icf=all");
 }

@@ -5,6 +5,11 @@
 //! (`AGTRL step prec=int8n ...`), so the host checks it bit for bit, and the painted-stack
 //! depth of the whole run is reported. Its flash and RAM (`llvm-size`) are recorded in
 //! EXPECTED.md under the keys `thumbv7em-size` / `thumbv6m-size`.
+//!
+//! Built for size (`--profile size --no-default-features --features small`, see README.md):
+//! agtrl-core's `small` kernels, a `QModel` with two layer slots, output without `core::fmt`,
+//! and frames kept apart (loading, then each step in its own call) so the peak stack is the
+//! deepest of them, not their sum.
 #![no_std]
 #![no_main]
 
