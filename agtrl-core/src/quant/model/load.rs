@@ -115,8 +115,18 @@ fn check_tensor_set(
     let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
     // 1. The table holds exactly the expected set: no unknown names, no duplicates.
     for (index, v) in c.tensors().enumerate() {
-        let known = parse_int8_name(v.name)
-            .filter(|t| expected_int8_tensors(config).any(|(e, _, _)| e == *t));
+        let known = parse_int8_name(v.name).filter(|t| {
+            // A `for` over `next`, which step 2's loop runs too, rather than `any`: its own
+            // `try_fold` through the whole adapter chain is 1.6 KB more code on thumbv6m.
+            let mut found = false;
+            for (e, _, _) in expected_int8_tensors(config) {
+                if e == *t {
+                    found = true;
+                    break;
+                }
+            }
+            found
+        });
         let Some(t) = known else {
             return Err(QuantLoadError::Unknown {
                 index: index as u32,
