@@ -499,8 +499,9 @@ impl LinearQ<'_> {
     /// validated model) the work runs channel by channel as 4-row tiles over whole words, with
     /// each channel's bias and requantization read once per call instead of once per output;
     /// otherwise (and always with the crate's `small` feature, which keeps one copy of the
-    /// loops for code size) it runs the general tile walk. Processes `min(rows, input.len() / in_features)`
-    /// rows; outputs that fall outside `out.buf` are dropped.
+    /// loops for code size) it runs the general tile walk. Processes
+    /// `min(rows, input.len() / in_features)` rows; outputs that fall outside `out.buf` are
+    /// dropped.
     pub fn requant_i16(
         &self,
         input: &[i16],
