@@ -82,19 +82,82 @@ pub struct QLayer<'a> {
     pub score_rq: QuantizedMultiplier,
 }
 
-/// A validated zero-copy view of an int8 network (built once at load).
+/// A validated zero-copy view of an int8 network (built once at load) with room for `L`
+/// layers.
+///
+/// `L` defaults to [`MAX_LAYERS`], which holds every valid config
+/// ([`QModel::from_container`]); a firmware that knows its model can hold exactly its layer
+/// count ([`QModel::from_container_with_capacity`]): each slot is a [`QLayer`], a few hundred
+/// bytes of RAM wherever the model is held (and built, on the loader's stack).
 #[derive(Clone, Copy, Debug)]
-pub struct QModel<'a> {
+pub struct QModel<'a, const L: usize = MAX_LAYERS> {
     pub(super) config: ModelConfig,
     pub(super) acts: LeF32<'a>,
     pub(super) embed: QEmbed<'a>,
-    pub(super) layers: [QLayer<'a>; MAX_LAYERS],
+    pub(super) layers: [QLayer<'a>; L],
     pub(super) head: QLinear<'a>,
     pub(super) int_norm: bool,
 }
 
 fn find<'a>(c: &Container<'a>, t: QTensor) -> Option<TensorView<'a>> {
     c.tensors().find(|v| parse_int8_name(v.name) == Some(t))
+}
+
+/// Steps 1 and 2 of [`QModel::from_container_with_capacity`]: the table holds exactly the
+/// tensors of an int8 network with `config` (no unknown names, no duplicates), each with the
+/// expected dtype and shape.
+#[inline(never)]
+fn check_tensor_set(
+    c: &Container<'_>,
+    config: &ModelConfig,
+    int_norm: bool,
+) -> Result<(), QuantLoadError> {
+    let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
+    // 1. The table holds exactly the expected set: no unknown names, no duplicates.
+    for (index, v) in c.tensors().enumerate() {
+        let known = parse_int8_name(v.name).filter(|t| {
+            // A `for` over `next`, which step 2's loop runs too, rather than `any`: its own
+            // `try_fold` through the whole adapter chain is 1.6 KB more code on thumbv6m.
+            let mut found = false;
+            for (e, _, _) in expected_int8_tensors(config) {
+                if e == *t {
+                    found = true;
+                    break;
+                }
+            }
+            found
+        });
+        let Some(t) = known else {
+            return Err(QuantLoadError::Unknown {
+                index: index as u32,
+            });
+        };
+        if c.tensors()
+            .take(index)
+            .any(|w| parse_int8_name(w.name) == Some(t))
+        {
+            return Err(QuantLoadError::Duplicate(t));
+        }
+    }
+    // 2. Every expected tensor present with the right dtype and shape.
+    for (t, dtype, shape) in expected_int8_tensors(config) {
+        let v = find(c, t).ok_or(QuantLoadError::Missing(t))?;
+        if v.dtype != dtype {
+            return Err(QuantLoadError::WrongDtype {
+                tensor: t,
+                expected: dtype,
+                found: v.dtype,
+            });
+        }
+        if v.shape != shape {
+            return Err(QuantLoadError::ShapeMismatch {
+                tensor: t,
+                expected: shape,
+                found: v.shape,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn check_scale(tensor: QTensor, element: usize, s: f32) -> Result<(), QuantLoadError> {
@@ -115,57 +178,59 @@ fn check_scale(tensor: QTensor, element: usize, s: f32) -> Result<(), QuantLoadE
 }
 
 impl<'a> QModel<'a> {
-    /// Validates an int8 container (its precision tag already read as `Int8` and its config
-    /// already validated): the exact tensor set, every dtype and shape, every scale (finite,
-    /// `> 0`), every zero point, every `(multiplier, shift)` (canonical and equal to what the
-    /// stored scales give), every bias bound and every LayerNorm parameter.
+    /// Validates an int8 container (its precision tag already read as `Int8` or
+    /// `Int8IntNorm` and its config already validated) into a model with [`MAX_LAYERS`] layer
+    /// slots, enough for every valid config; see
+    /// [`QModel::from_container_with_capacity`] for the checks.
     ///
     /// # Errors
     /// The first [`QuantLoadError`] found.
+    #[inline]
+    pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
+        Self::from_container_with_capacity(c)
+    }
+}
+
+impl<'a, const L: usize> QModel<'a, L> {
+    /// Validates an int8 container (its precision tag already read as `Int8` and its config
+    /// already validated): the exact tensor set, every dtype and shape, every scale (finite,
+    /// `> 0`), every zero point, every `(multiplier, shift)` (canonical and equal to what the
+    /// stored scales give), every bias bound and every LayerNorm parameter; into a model with
+    /// `L` layer slots (`QModel::<'_, 2>::from_container_with_capacity(&c)` for the paper's
+    /// network).
+    ///
+    /// # Errors
+    /// [`QuantLoadError::TooManyLayers`] when the config has more than `L` layers, else the
+    /// first [`QuantLoadError`] found.
     // Not inlined into `Model::from_bytes`: its frame (the model under construction and the
     // validation's temporaries) then never adds to the f32 loader's on the stack.
     #[inline(never)]
-    pub fn from_container(c: &Container<'a>) -> Result<Self, QuantLoadError> {
+    pub fn from_container_with_capacity(c: &Container<'a>) -> Result<Self, QuantLoadError> {
         let config = *c.config();
+        if config.layers > L {
+            return Err(QuantLoadError::TooManyLayers {
+                layers: config.layers as u32,
+                capacity: L as u32,
+            });
+        }
         let int_norm = c.precision() == Precision::Int8IntNorm;
         if int_norm && matches!(config.attention, AttentionKind::Mean) {
             return Err(QuantLoadError::IntNormMean);
         }
-        let expected_int8_tensors = |cfg| expected_int8_tensors_for(cfg, int_norm);
-        // 1. The table holds exactly the expected set: no unknown names, no duplicates.
-        for (index, v) in c.tensors().enumerate() {
-            let known = parse_int8_name(v.name)
-                .filter(|t| expected_int8_tensors(&config).any(|(e, _, _)| e == *t));
-            let Some(t) = known else {
-                return Err(QuantLoadError::Unknown {
-                    index: index as u32,
-                });
-            };
-            if c.tensors()
-                .take(index)
-                .any(|w| parse_int8_name(w.name) == Some(t))
-            {
-                return Err(QuantLoadError::Duplicate(t));
-            }
-        }
-        // 2. Every expected tensor present with the right dtype and shape.
-        for (t, dtype, shape) in expected_int8_tensors(&config) {
-            let v = find(c, t).ok_or(QuantLoadError::Missing(t))?;
-            if v.dtype != dtype {
-                return Err(QuantLoadError::WrongDtype {
-                    tensor: t,
-                    expected: dtype,
-                    found: v.dtype,
-                });
-            }
-            if v.shape != shape {
-                return Err(QuantLoadError::ShapeMismatch {
-                    tensor: t,
-                    expected: shape,
-                    found: v.shape,
-                });
-            }
-        }
+        // 1.–2. The tensor set, dtypes and shapes; then the model. Two calls, not inlined, so
+        // that the first one's iterator state has left the stack when the model is built.
+        check_tensor_set(c, &config, int_norm)?;
+        Self::build(c, config, int_norm)
+    }
+
+    /// Steps 3–5 of [`QModel::from_container_with_capacity`], on a table that has passed
+    /// steps 1–2 ([`check_tensor_set`]).
+    #[inline(never)]
+    fn build(
+        c: &Container<'a>,
+        config: ModelConfig,
+        int_norm: bool,
+    ) -> Result<Self, QuantLoadError> {
         let get = |t: QTensor| find(c, t).map(|v| v.data).ok_or(QuantLoadError::Missing(t));
         // 3. Activation scales, zero points and widths.
         let acts = LeF32::new(get(QTensor::Activations)?).unwrap_or_default();
@@ -196,7 +261,7 @@ impl<'a> QModel<'a> {
             config,
             acts,
             embed: QEmbed::default(),
-            layers: [QLayer::default(); MAX_LAYERS],
+            layers: [QLayer::default(); L],
             head: QLinear::default(),
             int_norm,
         };
@@ -306,7 +371,7 @@ impl<'a> QModel<'a> {
             .layers
             .iter_mut()
             .enumerate()
-            .take(config.layers.min(MAX_LAYERS))
+            .take(config.layers.min(L))
         {
             if int_norm {
                 let shifts = LeI32s(get(QTensor::NormShifts)?);
