@@ -39,12 +39,12 @@ fn reward(state: usize, a: [usize; 2]) -> f32 {
     }
 }
 
-/// One agent's observation row: the state one-hot, then the AG_IN / IS_AG flags of its own
-/// row.
-fn row(state: usize) -> [f32; 5] {
-    let mut r = [0.0, 0.0, 0.0, 1.0, 1.0];
-    r[state] = 1.0;
-    r
+/// One agent's flat observation (what the GRU agent reads, as `agtrl train --algo qmix`
+/// builds it): the state one-hot.
+fn obs(state: usize) -> [f32; 3] {
+    let mut o = [0.0; 3];
+    o[state] = 1.0;
+    o
 }
 
 impl TwoStep {
@@ -130,7 +130,9 @@ impl MultiAgentEnv for TwoStep {
         Ok(())
     }
     fn entity_obs(&mut self, rows: &mut [f32], allow: &mut [u64]) -> Result<EntityStats, EnvError> {
-        let r = row(self.state);
+        // The one entity row: the state one-hot, then the AG_IN / IS_AG flags.
+        let mut r = [0.0, 0.0, 0.0, 1.0, 1.0];
+        r[self.state] = 1.0;
         rows[..5].copy_from_slice(&r);
         rows[5..].copy_from_slice(&r);
         allow.fill(1);
@@ -164,8 +166,9 @@ fn learner(algo: Algo, seed: u64) -> Vd {
     let envs: Vec<Box<dyn MultiAgentEnv + Send>> = (0..cfg.n_envs)
         .map(|_| Box::new(TwoStep::new()) as Box<dyn MultiAgentEnv + Send>)
         .collect();
-    let batch = EnvBatch::new(envs, true).unwrap();
-    Vd::new(cfg, PolicyConfig::paper(5, 1, 2), batch, seed).unwrap()
+    // The GRU agents observe the flat vector (`graph = false`), as the CLI builds them.
+    let batch = EnvBatch::new(envs, false).unwrap();
+    Vd::new(cfg, PolicyConfig::paper(3, 1, 2), batch, seed).unwrap()
 }
 
 /// The episode where agent 0 plays `first` (agent 1 plays A) and then both play `second`
@@ -174,8 +177,8 @@ fn episode(l: &Vd, first: usize, second: [usize; 2]) -> Episode {
     let mut ep = Episode::new(l.episode_shape());
     let mut s = 0;
     for t in 0..2 {
-        let r = row(s);
-        let rows: Vec<f32> = r.iter().chain(r.iter()).copied().collect();
+        let o = obs(s);
+        let rows: Vec<f32> = o.iter().chain(o.iter()).copied().collect();
         let mut state = [0.0; 3];
         state[s] = 1.0;
         ep.record_obs(&rows, &[true, true], &[true; 4], &state)
@@ -185,7 +188,7 @@ fn episode(l: &Vd, first: usize, second: [usize; 2]) -> Episode {
         s = if t == 0 { 1 + first } else { 0 };
     }
     // The observation after the last step (never bootstrapped: the step is terminal).
-    let rows: Vec<f32> = row(0).iter().chain(row(0).iter()).copied().collect();
+    let rows: Vec<f32> = obs(0).iter().chain(obs(0).iter()).copied().collect();
     ep.record_obs(&rows, &[true, true], &[true; 4], &[1.0, 0.0, 0.0])
         .unwrap();
     ep
@@ -196,11 +199,11 @@ fn episode(l: &Vd, first: usize, second: [usize; 2]) -> Episode {
 fn train(algo: Algo, seed: u64) -> ([f32; 2], [[f32; 2]; 2]) {
     let mut l = learner(algo, seed);
     let mut trained = 0;
-    for _ in 0..400 {
+    for _ in 0..800 {
         // The TD loss is NaN while the buffer holds fewer episodes than a batch (no step).
         trained += usize::from(l.update().unwrap().policy_loss.is_finite());
     }
-    assert!(trained > 390, "{algo:?}: {trained} gradient steps");
+    assert!(trained > 790, "{algo:?}: {trained} gradient steps");
     let first = [0, 1].map(|a| l.q_tot(&episode(&l, a, [0, 0])).unwrap()[0]);
     let b2 = [0, 1].map(|a0| [0, 1].map(|a1| l.q_tot(&episode(&l, 1, [a0, a1])).unwrap()[1]));
     (first, b2)
@@ -214,13 +217,14 @@ fn qmix_solves_the_two_step_game_and_vdn_does_not() {
         eprintln!("{msg}");
         // Q*(1, B) = γ·8 = 7.92 > Q*(1, A) = γ·7 = 6.93 (the paper's Table 2: 7.92 / 6.93).
         assert!(first[1] > first[0], "{msg}");
-        assert!((first[1] - 7.92).abs() < 0.6, "{msg}");
+        assert!((first[1] - 7.92).abs() < 0.3, "{msg}");
+        assert!((first[0] - 6.93).abs() < 0.3, "{msg}");
         // In 2B, (B, B) is QMIX's greedy joint action, near its payoff 8.
         assert!(
             b2[1][1] > b2[0][0] && b2[1][1] > b2[0][1] && b2[1][1] > b2[1][0],
             "{msg}"
         );
-        assert!((b2[1][1] - 8.0).abs() < 1.0, "{msg}");
+        assert!((b2[1][1] - 8.0).abs() < 0.3, "{msg}");
 
         let (first, b2) = train(Algo::Vdn, seed);
         let msg = format!("vdn seed {seed}: first state {first:?}, 2B {b2:?}");
