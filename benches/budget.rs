@@ -92,9 +92,11 @@ fn main() {
     let mut graphs = Graphs::new();
     graphs.build(&scene);
     // The agent with the most rows in this scene.
-    let (f32_model, int8_model) = (
+    let int_norm_file = common::int_norm_file(TEAM_ROWS);
+    let (f32_model, int8_model, int_norm_model) = (
         Model::from_bytes(&f32_file).expect("f32"),
         Model::from_bytes(&int8_file).expect("int8"),
+        Model::from_bytes(&int_norm_file).expect("int-norm int8"),
     );
     let mut obs: Box<Observation<TEAM_ROWS, F>> = Box::default();
     let mut scratch: Box<Scratch<TEAM_ROWS, H, FFN, A>> = Box::default();
@@ -110,6 +112,7 @@ fn main() {
     for (name, model) in [
         ("one agent, f32", &f32_model),
         ("one agent, int8", &int8_model),
+        ("one agent, int8 int-norm", &int_norm_model),
     ] {
         let t = median_time(50, 2000, || {
             black_box(common::agent_step(

@@ -89,6 +89,20 @@ pub fn model_files(max_rows: usize) -> (Vec<u8>, Vec<u8>) {
     (f32_file, int8_file)
 }
 
+/// [`model_files`]' int8 export with the int-norm scheme (integer LayerNorm and softmax,
+/// `QuantOptions::int_norm`): the same weights and calibration samples.
+pub fn int_norm_file(max_rows: usize) -> Vec<u8> {
+    let sd = seeded_state_dict(&config(max_rows), 42);
+    let samples = calib::synthetic(&sd.config, 256, 7);
+    let opts = agtrl_export::quantize::QuantOptions {
+        int_norm: true,
+        ..Default::default()
+    };
+    agtrl_export::export_with(&sd, Format::Int8, &samples, &opts)
+        .expect("int-norm export")
+        .bytes
+}
+
 /// Multiply-accumulates of one step on `rows` rows, counted densely: every row through
 /// every layer, scores and weighted sums over all `rows` keys, the head on row 0 (the
 /// reference network's work).
