@@ -594,6 +594,20 @@ impl LinearQ<'_> {
                     (*m, *h, *s) = (qj.multiplier, qj.half, qj.right as i32 - 1);
                 }
             }
+            // Plain right shifts (every channel of a validated default export): the fused
+            // kernel — accumulators, requantization, clamp and store in registers.
+            let mut bias8 = [0i32; GROUP];
+            for (d, s) in bias8.iter_mut().zip(b) {
+                *d = *s;
+            }
+            let clamp = (out.zero_point, out.lo, out.hi);
+            let dst = (out.buf.get_mut(g - c0..).unwrap_or_default(), out.stride, nc);
+            if lanes
+                && isa.requant_group_i16(xs, k16, w, &bias8, (&m, &half, &sh), clamp, dst)
+            {
+                g = ge;
+                continue;
+            }
             for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
                 let nr = xb.len() / k16;
                 let a = acc.get_mut(..nr * nc).unwrap_or_default();

@@ -138,6 +138,41 @@ impl Avx2Fma {
         unsafe { requant_right8_avx2(acc, m, half, sh) }
     }
 
+    /// The int8 path's whole matrix step for one group of `nc ≤ 8` channels whose
+    /// requantizations are all plain right shifts (`m`, `half`, `sh` as in
+    /// [`Avx2Fma::requant_right8`]): for every row `r` of `x` (`k16` blocks of 16 int16 per
+    /// row) the accumulators `bias[c] + Σ_i x[r, i]·w[c, i]` (`w` int8 `[nc, 16·k16]`),
+    /// requantized, clamped as `clamp(y + zp, lo, hi)` (`lo ≤ hi` int16 codes) and stored as
+    /// `out[r·stride + c]` (codes outside `out` are dropped). Bit for bit the portable
+    /// kernel's codes: exact integer sums, the same integer requantization, the same clamp.
+    /// `false` (nothing written) when the group's sign-extended weights do not fit the
+    /// kernel's stack buffer (`nc·k16 > 128`) or the clamp is not an int16 range.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn requant_group_i16(
+        self,
+        x: &[[i16; 16]],
+        k16: usize,
+        w: &[[u8; 16]],
+        bias: &[i32; 8],
+        rq: (&[i32; 8], &[i32; 8], &[i32; 8]),
+        (zp, lo, hi): (i32, i32, i32),
+        (out, stride, nc): (&mut [i16], usize, usize),
+    ) -> bool {
+        let i16s = i32::from(i16::MIN)..=i32::from(i16::MAX);
+        if k16 == 0
+            || nc == 0
+            || nc > 8
+            || nc * k16 > GROUP_WEIGHTS
+            || w.len() < nc * k16
+            || !(i16s.contains(&lo) && i16s.contains(&hi) && i16s.contains(&zp) && lo <= hi)
+        {
+            return false;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { requant_group_avx2(x, k16, w, bias, rq, (zp, lo, hi), (out, stride, nc)) };
+        true
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -624,6 +659,130 @@ fn accumulate_i16_avx2(x: &[[i16; 16]], k16: usize, w: &[[u8; 16]], bias: &[i32]
     }
 }
 
+/// Stores 16 int16 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn store_i16(a: &mut [i16; 16], v: __m256i) {
+    // SAFETY: `a` is 16 writable i16 (32 bytes); `storeu` has no alignment requirement.
+    unsafe { _mm256_storeu_si256(a.as_mut_ptr().cast(), v) }
+}
+
+/// Stores 8 int16 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn store_i16x8(a: &mut [i16; 8], v: __m128i) {
+    // SAFETY: `a` is 8 writable i16 (16 bytes); `storeu` has no alignment requirement.
+    unsafe { _mm_storeu_si128(a.as_mut_ptr().cast(), v) }
+}
+
+/// Sign-extended 16-int8 weight blocks the group kernel holds on its stack (4 KB: 8 channels
+/// of up to 256 inputs).
+const GROUP_WEIGHTS: usize = 128;
+
+/// One row of [`requant_group_avx2`]: the 8 channel accumulators of row `xr` (`K16` blocks)
+/// against the sign-extended weights `wx` (channel `j`'s blocks at `j·K16..`), without the
+/// bias. `K16 = 0` reads the block count from `xr.len()`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn group_row<const K16: usize>(xr: &[[i16; 16]], wx: &[[i16; 16]], nc: usize) -> __m256i {
+    let k16 = if K16 == 0 { xr.len() } else { K16 };
+    let mut a = [_mm256_setzero_si256(); 8];
+    if K16 > 0
+        && let Some(xf) = xr.first_chunk::<K16>()
+    {
+        // The row in registers, each channel's blocks one `madd` chain.
+        let mut xv = [_mm256_setzero_si256(); K16];
+        for (v, c) in xv.iter_mut().zip(xf) {
+            *v = load_i16(c);
+        }
+        for (aj, wrow) in a.iter_mut().zip(wx.chunks_exact(K16)).take(nc) {
+            for (xc, wc) in xv.iter().zip(wrow) {
+                *aj = _mm256_add_epi32(*aj, _mm256_madd_epi16(*xc, load_i16(wc)));
+            }
+        }
+        return hsum8_i32(&a);
+    }
+    for (aj, wrow) in a.iter_mut().zip(wx.chunks_exact(k16)).take(nc) {
+        for (xc, wc) in xr.iter().zip(wrow) {
+            *aj = _mm256_add_epi32(*aj, _mm256_madd_epi16(load_i16(xc), load_i16(wc)));
+        }
+    }
+    hsum8_i32(&a)
+}
+
+/// The rows of [`Avx2Fma::requant_group_i16`] with `K16` blocks per row (0: any).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn group_rows<const K16: usize>(
+    x: &[[i16; 16]],
+    k16: usize,
+    wx: &[[i16; 16]],
+    bv: __m256i,
+    (mv, hv, shv): (__m256i, __m256i, __m256i),
+    (zp, lo, hi): (i32, i32, i32),
+    (out, stride, nc): (&mut [i16], usize, usize),
+) {
+    // clamp(y + zp, lo, hi) = min(max(y, lo − zp), hi − zp) + zp: the same value without the
+    // saturating add (every bound is an int16, so nothing here overflows).
+    let (lov, hiv, zpv) = (
+        _mm256_set1_epi32(lo - zp),
+        _mm256_set1_epi32(hi - zp),
+        _mm256_set1_epi32(zp),
+    );
+    for (r, xr) in x.chunks_exact(k16).enumerate() {
+        let acc = _mm256_add_epi32(group_row::<K16>(xr, wx, nc), bv);
+        let y = requant_right8_v(acc, mv, hv, shv);
+        let y = _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(y, lov), hiv), zpv);
+        // Every lane is an int16 now: the saturating pack is the plain `as i16`. Lanes 0..3
+        // and 4..7 land in the low 64 bits of each half; gather them into the low half.
+        let p = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(y, y));
+        let codes = _mm256_castsi256_si128(p);
+        let start = r * stride;
+        if nc == 8
+            && let Some(dst) = out
+                .get_mut(start..)
+                .and_then(|o| o.first_chunk_mut::<8>())
+        {
+            store_i16x8(dst, codes);
+        } else {
+            let mut tmp = [0i16; 8];
+            store_i16x8(&mut tmp, codes);
+            let dst = out.get_mut(start..).unwrap_or_default();
+            for (d, v) in dst.iter_mut().zip(tmp).take(nc) {
+                *d = v;
+            }
+        }
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn requant_group_avx2(
+    x: &[[i16; 16]],
+    k16: usize,
+    w: &[[u8; 16]],
+    bias: &[i32; 8],
+    (m, half, sh): (&[i32; 8], &[i32; 8], &[i32; 8]),
+    clamp: (i32, i32, i32),
+    out: (&mut [i16], usize, usize),
+) {
+    // The group's weights sign-extended once, shared by every row.
+    let nc = out.2;
+    let mut wx = [[0i16; 16]; GROUP_WEIGHTS];
+    for (d, s) in wx.iter_mut().zip(w).take(nc * k16) {
+        store_i16(d, load_i8_as_i16(s));
+    }
+    let wx = wx.get(..nc * k16).unwrap_or_default();
+    let bv = load_i32(bias);
+    let rq = (load_i32(m), load_i32(half), load_i32(sh));
+    match k16 {
+        2 => group_rows::<2>(x, k16, wx, bv, rq, clamp, out),
+        4 => group_rows::<4>(x, k16, wx, bv, rq, clamp, out),
+        _ => group_rows::<0>(x, k16, wx, bv, rq, clamp, out),
+    }
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -647,7 +806,16 @@ fn round_step(p: __m256i, h: __m256i) -> __m256i {
 /// operations, so the same bits.
 #[target_feature(enable = "avx2,fma")]
 fn requant_right8_avx2(acc: &[i32; 8], m: &[i32; 8], half: &[i32; 8], sh: &[i32; 8]) -> [i32; 8] {
-    let (a, mv, hv) = (load_i32(acc), load_i32(m), load_i32(half));
+    let y = requant_right8_v(load_i32(acc), load_i32(m), load_i32(half), load_i32(sh));
+    let mut out = [0i32; 8];
+    store_i32(&mut out, y);
+    out
+}
+
+/// [`requant_right8_avx2`] on registers (`shv` the lanes' `right − 1`).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn requant_right8_v(a: __m256i, mv: __m256i, hv: __m256i, shv: __m256i) -> __m256i {
     let low32 = _mm256_set1_epi64x(0xffff_ffff);
     // Even lanes (0, 2, 4, 6) as i64, then odd lanes shifted down.
     let pe = round_step(_mm256_mul_epi32(a, mv), _mm256_and_si256(hv, low32));
@@ -657,10 +825,7 @@ fn requant_right8_avx2(acc: &[i32; 8], m: &[i32; 8], half: &[i32; 8], sh: &[i32;
     );
     // The high words: even lanes shifted down, odd lanes already in place.
     let hi = _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<32>(pe), po);
-    let y = _mm256_srav_epi32(hi, load_i32(sh));
-    let mut out = [0i32; 8];
-    store_i32(&mut out, y);
-    out
+    _mm256_srav_epi32(hi, shv)
 }
 
 #[cfg(test)]
@@ -855,6 +1020,58 @@ mod tests {
             lin.for_each_acc_i16(input, rows, c0..n, |r, c, acc| {
                 let y = lin.rescale(acc, c).saturating_add(zp).max(lo).min(hi);
                 portable[r * width + c - c0] = y as i16;
+            });
+            prop_assert_eq!(simd, portable);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 256 }))]
+
+        /// The fused group kernel (every channel a plain right shift, any int16 clamp and zero
+        /// point, `in_features` 16 to 96 — the fixed 2- and 4-block loops and the generic one)
+        /// through `LinearQ::requant_i16` against the portable accumulators + `rescale` +
+        /// clamp: the same codes, bit for bit, for ragged row and channel counts.
+        #[test]
+        fn int8_fused_group_is_bit_exact(
+            (k16, n, rows) in (1usize..=6, 1usize..30, 1usize..20),
+            x in proptest::collection::vec(any::<i16>(), 96 * 20),
+            w in proptest::collection::vec(any::<i8>(), 96 * 30),
+            bias in proptest::collection::vec(any::<i32>(), 30),
+            mult in proptest::collection::vec(1i32 << 30..i32::MAX, 30),
+            shift in proptest::collection::vec(-31i32..0, 30),
+            (zp, lo, hi) in (-300i32..300, -32768i32..=32767, -32768i32..=32767),
+            c0 in 0usize..12,
+            pad in 0usize..3,
+        ) {
+            use crate::quant::{I8s, LeI32s, LinearQ, OutCodes};
+            let k = 16 * k16;
+            let (lo, hi) = (lo.min(hi), lo.max(hi));
+            let wb: Vec<u8> = w[..n * k].iter().map(|v| *v as u8).collect();
+            let bw: Vec<i32> = bias[..n].to_vec();
+            let rb: Vec<u8> = (0..n)
+                .flat_map(|c| [mult[c], shift[c]])
+                .flat_map(|v: i32| v.to_le_bytes())
+                .collect();
+            let lin = LinearQ {
+                in_features: k,
+                out_features: n,
+                weights: I8s(&wb),
+                bias: LeI32s(bytemuck::cast_slice(&bw)),
+                requant: LeI32s(&rb),
+            };
+            let input = &x[..rows * k];
+            let c0 = c0.min(n - 1);
+            let width = n - c0;
+            // A row stride wider than the channel range (the in_proj's q/k/v buffers).
+            let stride = width + pad;
+            let mut simd = std::vec![7i16; rows * stride];
+            let mut out = OutCodes { buf: &mut simd, stride, zero_point: zp, lo, hi };
+            lin.requant_i16(input, rows, c0..n, &mut out);
+            let mut portable = std::vec![7i16; rows * stride];
+            lin.for_each_acc_i16(input, rows, c0..n, |r, c, acc| {
+                let y = lin.rescale(acc, c).saturating_add(zp).max(lo).min(hi);
+                portable[r * stride + c - c0] = y as i16;
             });
             prop_assert_eq!(simd, portable);
         }
