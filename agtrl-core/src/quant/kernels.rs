@@ -572,7 +572,6 @@ impl LinearQ<'_> {
         let (ws, _) = self.weights.0.as_chunks::<16>();
         let xs = xs.get(..rows * k16).unwrap_or(&[]);
         let c0 = channels.start;
-        let mut acc = [0i32; GROUP * ROWS];
         let mut g = channels.start;
         while g < channels.end {
             let ge = (g + GROUP).min(channels.end);
@@ -608,6 +607,8 @@ impl LinearQ<'_> {
                 g = ge;
                 continue;
             }
+            // Else: accumulators in blocks of rows, each code requantized on its own.
+            let mut acc = [0i32; GROUP * ROWS];
             for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
                 let nr = xb.len() / k16;
                 let a = acc.get_mut(..nr * nc).unwrap_or_default();

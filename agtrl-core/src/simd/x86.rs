@@ -767,20 +767,46 @@ fn requant_group_avx2(
     clamp: (i32, i32, i32),
     out: (&mut [i16], usize, usize),
 ) {
-    // The group's weights sign-extended once, shared by every row.
-    let nc = out.2;
-    let mut wx = [[0i16; 16]; GROUP_WEIGHTS];
-    for (d, s) in wx.iter_mut().zip(w).take(nc * k16) {
-        store_i16(d, load_i8_as_i16(s));
-    }
-    let wx = wx.get(..nc * k16).unwrap_or_default();
     let bv = load_i32(bias);
     let rq = (load_i32(m), load_i32(half), load_i32(sh));
     match k16 {
-        2 => group_rows::<2>(x, k16, wx, bv, rq, clamp, out),
-        4 => group_rows::<4>(x, k16, wx, bv, rq, clamp, out),
-        _ => group_rows::<0>(x, k16, wx, bv, rq, clamp, out),
+        1 => group_fixed::<1, 8>(x, w, bv, rq, clamp, out),
+        2 => group_fixed::<2, 16>(x, w, bv, rq, clamp, out),
+        3 => group_fixed::<3, 24>(x, w, bv, rq, clamp, out),
+        4 => group_fixed::<4, 32>(x, w, bv, rq, clamp, out),
+        _ => {
+            // Any other width: the weights sign-extended once into a stack buffer.
+            let nc = out.2;
+            let mut wx = [[0i16; 16]; GROUP_WEIGHTS];
+            for (d, s) in wx.iter_mut().zip(w).take(nc * k16) {
+                store_i16(d, load_i8_as_i16(s));
+            }
+            let wx = wx.get(..nc * k16).unwrap_or_default();
+            group_rows::<0>(x, k16, wx, bv, rq, clamp, out);
+        }
     }
+}
+
+/// [`requant_group_avx2`] for `K16` blocks per row: the group's weights sign-extended once
+/// into a buffer of exactly `N = 8·K16` blocks (written before they are read; only the
+/// buffer's own size is zeroed).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn group_fixed<const K16: usize, const N: usize>(
+    x: &[[i16; 16]],
+    w: &[[u8; 16]],
+    bv: __m256i,
+    rq: (__m256i, __m256i, __m256i),
+    clamp: (i32, i32, i32),
+    out: (&mut [i16], usize, usize),
+) {
+    let nc = out.2;
+    let mut wx = [[0i16; 16]; N];
+    for (d, s) in wx.iter_mut().zip(w).take(nc * K16) {
+        store_i16(d, load_i8_as_i16(s));
+    }
+    let wx = wx.get(..nc * K16).unwrap_or_default();
+    group_rows::<K16>(x, K16, wx, bv, rq, clamp, out);
 }
 
 /// Loads 8 int32 lanes.
