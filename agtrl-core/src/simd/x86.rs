@@ -680,8 +680,9 @@ fn store_i16x8(a: &mut [i16; 8], v: __m128i) {
 const GROUP_WEIGHTS: usize = 128;
 
 /// One row of [`requant_group_avx2`]: the 8 channel accumulators of row `xr` (`K16` blocks)
-/// against the sign-extended weights `wx` (channel `j`'s blocks at `j·K16..`), without the
-/// bias. `K16 = 0` reads the block count from `xr.len()`.
+/// against the sign-extended weights `wx` (channel `j`'s blocks at `j·K16..`; for `K16 > 0`
+/// all 8 channels' blocks, zeros past `nc`), without the bias. `K16 = 0` reads the block
+/// count from `xr.len()`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn group_row<const K16: usize>(xr: &[[i16; 16]], wx: &[[i16; 16]], nc: usize) -> __m256i {
@@ -695,7 +696,9 @@ fn group_row<const K16: usize>(xr: &[[i16; 16]], wx: &[[i16; 16]], nc: usize) ->
         for (v, c) in xv.iter_mut().zip(xf) {
             *v = load_i16(c);
         }
-        for (aj, wrow) in a.iter_mut().zip(wx.chunks_exact(K16)).take(nc) {
+        // All 8 channels, unrolled (a short group's missing channels are zero weights).
+        let (wc8, _) = wx.as_chunks::<K16>();
+        for (aj, wrow) in a.iter_mut().zip(wc8) {
             for (xc, wc) in xv.iter().zip(wrow) {
                 *aj = _mm256_add_epi32(*aj, _mm256_madd_epi16(*xc, load_i16(wc)));
             }
@@ -805,8 +808,8 @@ fn group_fixed<const K16: usize, const N: usize>(
     for (d, s) in wx.iter_mut().zip(w).take(nc * K16) {
         store_i16(d, load_i8_as_i16(s));
     }
-    let wx = wx.get(..nc * K16).unwrap_or_default();
-    group_rows::<K16>(x, K16, wx, bv, rq, clamp, out);
+    // All 8 channels' blocks (zeros past `nc`): [`group_row`] runs them unrolled.
+    group_rows::<K16>(x, K16, &wx, bv, rq, clamp, out);
 }
 
 /// Loads 8 int32 lanes.
