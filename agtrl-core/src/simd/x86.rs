@@ -173,6 +173,42 @@ impl Avx2Fma {
         true
     }
 
+    /// The int8 float-norm LayerNorm of `rows` rows (`forward::layer_norm_rows`' fast path):
+    /// `t = residual[r] + a.0·(codes − a.1)`, mean and variance summed in column order (each
+    /// row its own sequential sum, eight rows side by side), `y = (t − mean)·inv·g + b` into
+    /// `out_f32[r]` and `quantize(y)` of the output point `o = (scale, zp, qmin, qmax)` into
+    /// `out`. Every f32 operation is the portable kernel's, in its order, without FMA: the
+    /// same bits. `false` (nothing written) when a buffer is short, `h` is 0 or `o` is not an
+    /// int16 point with a zero point in int16 range.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn layer_norm_rows_q<const H: usize>(
+        self,
+        residual: &[[f32; H]],
+        (codes, a): (&[i16], (f32, i32)),
+        (gain, bias): (&[f32], &[f32]),
+        (out_f32, out): (&mut [[f32; H]], &mut [i16]),
+        o: (f32, i32, i32, i32),
+        (rows, h): (usize, usize),
+    ) -> bool {
+        let i16s = i32::from(i16::MIN)..=i32::from(i16::MAX);
+        let (_, zp, lo, hi) = o;
+        if h == 0
+            || h > H
+            || residual.len() < rows
+            || out_f32.len() < rows
+            || codes.len() < rows * h
+            || out.len() < rows * h
+            || gain.len() < h
+            || bias.len() < h
+            || !(i16s.contains(&zp) && i16s.contains(&lo) && i16s.contains(&hi) && lo <= hi)
+        {
+            return false;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { layer_norm_rows_q_avx2(residual, (codes, a), (gain, bias), (out_f32, out), o, (rows, h)) };
+        true
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -812,6 +848,130 @@ fn group_fixed<const K16: usize, const N: usize>(
     group_rows::<K16>(x, K16, &wx, bv, rq, clamp, out);
 }
 
+/// `ActQuant::quantize` of one value for an int16 point (`zp`, `lo..=hi` in int16 range):
+/// `clamp(round_to_i32_unclamped(y / s) + zp, lo, hi)` with Rust's saturating `as i32`.
+#[inline]
+fn quantize1(y: f32, (s, zp, lo, hi): (f32, i32, i32, i32)) -> i16 {
+    let v = y / s;
+    let t = v as i32;
+    let f = v - t as f32;
+    let q = t.saturating_add((f + f) as i32).saturating_add(zp);
+    q.max(lo).min(hi) as i16
+}
+
+/// [`quantize1`] of 8 lanes. `v` is clamped to `±2¹⁶` first (NaN to 0, as `as i32` maps it):
+/// beyond that every lane lands past the int16 code range on the same side, as the scalar
+/// saturating form does, and inside it the truncating conversions are exact.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn quantize8(y: __m256, s: __m256, zp: __m256i, lo: __m256i, hi: __m256i) -> __m128i {
+    let v = _mm256_div_ps(y, s);
+    let v = _mm256_and_ps(v, _mm256_cmp_ps::<_CMP_ORD_Q>(v, v));
+    let lim = _mm256_set1_ps(65536.0);
+    let v = _mm256_min_ps(_mm256_max_ps(v, _mm256_sub_ps(_mm256_setzero_ps(), lim)), lim);
+    let t = _mm256_cvttps_epi32(v);
+    let f = _mm256_sub_ps(v, _mm256_cvtepi32_ps(t));
+    let q = _mm256_add_epi32(_mm256_add_epi32(t, _mm256_cvttps_epi32(_mm256_add_ps(f, f))), zp);
+    let q = _mm256_min_epi32(_mm256_max_epi32(q, lo), hi);
+    _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(q, q)))
+}
+
+/// Loads 8 int16 lanes sign-extended to int32.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_i16x8_as_i32(a: &[i16; 8]) -> __m256i {
+    // SAFETY: `a` is 8 readable i16 (16 bytes); `loadu` has no alignment requirement.
+    _mm256_cvtepi16_epi32(unsafe { _mm_loadu_si128(a.as_ptr().cast()) })
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_rows_q_avx2<const H: usize>(
+    residual: &[[f32; H]],
+    (codes, (scale, zp)): (&[i16], (f32, i32)),
+    (gain, bias): (&[f32], &[f32]),
+    (out_f32, out): (&mut [[f32; H]], &mut [i16]),
+    o: (f32, i32, i32, i32),
+    (rows, h): (usize, usize),
+) {
+    /// Rows whose sums run side by side.
+    const B: usize = 8;
+    let (sv, zv) = (_mm256_set1_ps(scale), _mm256_set1_epi32(zp));
+    let (osv, ozv, olo, ohi) = (
+        _mm256_set1_ps(o.0),
+        _mm256_set1_epi32(o.1),
+        _mm256_set1_epi32(o.2),
+        _mm256_set1_epi32(o.3),
+    );
+    let hf = h as f32;
+    let (gain, bias) = (gain.get(..h).unwrap_or_default(), bias.get(..h).unwrap_or_default());
+    let (gq, gt) = gain.as_chunks::<8>();
+    let (bq, bt) = bias.as_chunks::<8>();
+    let res = residual.get(..rows).unwrap_or_default();
+    let outs = out_f32.get_mut(..rows).unwrap_or_default();
+    for (blk, (rb, ob)) in res.chunks(B).zip(outs.chunks_mut(B)).enumerate() {
+        let r0 = blk * B;
+        // t = x + scale·(q − zp) into the output rows (overwritten by y below).
+        for (i, (xr, tr)) in rb.iter().zip(ob.iter_mut()).enumerate() {
+            let q = codes.get((r0 + i) * h..(r0 + i + 1) * h).unwrap_or_default();
+            let (xq, xt) = xr.get(..h).unwrap_or_default().as_chunks::<8>();
+            let (qq, qt) = q.as_chunks::<8>();
+            let t = tr.get_mut(..h).unwrap_or_default();
+            let (tq, tt) = t.as_chunks_mut::<8>();
+            for ((t, x), q) in tq.iter_mut().zip(xq).zip(qq) {
+                let d = _mm256_cvtepi32_ps(_mm256_sub_epi32(load_i16x8_as_i32(q), zv));
+                store(t, _mm256_add_ps(load(x), _mm256_mul_ps(sv, d)));
+            }
+            for ((t, x), q) in tt.iter_mut().zip(xt).zip(qt) {
+                *t = x + scale * (i32::from(*q) - zp) as f32;
+            }
+        }
+        // Mean and variance: each row's sum in column order (the portable order), the rows
+        // of the block as independent chains.
+        let mut mean = [0f32; B];
+        for c in 0..h {
+            for (m, t) in mean.iter_mut().zip(ob.iter()) {
+                *m += t.get(c).copied().unwrap_or(0.0);
+            }
+        }
+        for m in &mut mean {
+            *m /= hf;
+        }
+        let mut var = [0f32; B];
+        for c in 0..h {
+            for ((v, t), m) in var.iter_mut().zip(ob.iter()).zip(mean) {
+                let d = t.get(c).copied().unwrap_or(0.0) - m;
+                *v += d * d;
+            }
+        }
+        let mut inv = [0f32; B];
+        for (iv, v) in inv.iter_mut().zip(var) {
+            // IEEE square root (`sqrtss`, the value `libm::sqrtf` returns), VEX-encoded.
+            *iv = 1.0 / _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(v / hf + crate::quant::model::LN_EPS)));
+        }
+        for (i, tr) in ob.iter_mut().enumerate() {
+            let (m, iv) = (mean.get(i).copied().unwrap_or(0.0), inv.get(i).copied().unwrap_or(0.0));
+            let (mv, ivv) = (_mm256_set1_ps(m), _mm256_set1_ps(iv));
+            let code = out.get_mut((r0 + i) * h..(r0 + i + 1) * h).unwrap_or_default();
+            let (cq, ct) = code.as_chunks_mut::<8>();
+            let t = tr.get_mut(..h).unwrap_or_default();
+            let (tq, tt) = t.as_chunks_mut::<8>();
+            for (((t, g), b), c) in tq.iter_mut().zip(gq).zip(bq).zip(cq) {
+                // ((t − mean)·inv)·g + b, each step rounded (no FMA).
+                let y = _mm256_mul_ps(_mm256_mul_ps(_mm256_sub_ps(load(t), mv), ivv), load(g));
+                let y = _mm256_add_ps(y, load(b));
+                store(t, y);
+                store_i16x8(c, quantize8(y, osv, ozv, olo, ohi));
+            }
+            for (((t, g), b), c) in tt.iter_mut().zip(gt).zip(bt).zip(ct) {
+                let y = (*t - m) * iv * g + b;
+                *t = y;
+                *c = quantize1(y, o);
+            }
+        }
+    }
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -1103,6 +1263,86 @@ mod tests {
                 portable[r * stride + c - c0] = y as i16;
             });
             prop_assert_eq!(simd, portable);
+        }
+    }
+
+    /// The portable float-norm LayerNorm of `forward::layer_norm_rows` (its fast path's
+    /// loop, verbatim): the oracle of [`Avx2Fma::layer_norm_rows_q`].
+    #[allow(clippy::too_many_arguments)]
+    fn layer_norm_rows_oracle<const H: usize>(
+        res: &[[f32; H]],
+        codes: &[i16],
+        b: crate::quant::ActQuant,
+        (g, bs): (&[f32], &[f32]),
+        (res_out, out): (&mut [[f32; H]], &mut [i16]),
+        a_out: crate::quant::ActQuant,
+        (rows, h): (usize, usize),
+    ) {
+        let (scale, zp) = (b.scale, b.zero_point);
+        let mut tmp = [0f32; H];
+        for r in 0..rows {
+            let mut mean = 0f32;
+            for ((t, x), q) in tmp.iter_mut().zip(&res[r][..h]).zip(&codes[r * h..(r + 1) * h]) {
+                *t = x + scale * (i32::from(*q) - zp) as f32;
+                mean += *t;
+            }
+            mean /= h as f32;
+            let mut var = 0f32;
+            for t in tmp.iter().take(h) {
+                let d = *t - mean;
+                var += d * d;
+            }
+            var /= h as f32;
+            let inv = 1.0 / libm::sqrtf(var + crate::quant::model::LN_EPS);
+            for c in 0..h {
+                let y = (tmp[c] - mean) * inv * g[c] + bs[c];
+                res_out[r][c] = y;
+                out[r * h + c] = a_out.quantize(y) as i16;
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 512 }))]
+
+        /// The float-norm LayerNorm rows: the same f32 outputs and codes, bit for bit, for any
+        /// row count (ragged 8-row blocks), any width up to 64 (ragged 8-lane tails), 16- and
+        /// 8-bit output points, scales that saturate some codes, and special values (±0, a
+        /// NaN or an infinity in the residual).
+        #[test]
+        fn layer_norm_rows_q_is_bit_exact(
+            (rows, h) in (1usize..20, 1usize..=64),
+            res in proptest::collection::vec(-8.0f32..8.0, 20 * 64),
+            codes in proptest::collection::vec(any::<i16>(), 20 * 64),
+            gb in proptest::collection::vec(-2.0f32..2.0, 128),
+            (in_scale, in_zp) in (1e-6f32..1e-2, -200i32..200),
+            (out_scale, out_zp, eight) in (1e-5f32..1.0, -128i32..128, any::<bool>()),
+            special in (0usize..20 * 64, 0usize..5),
+        ) {
+            use crate::quant::{ActQuant, BITS_8, BITS_16};
+            let mut resv: Vec<[f32; 64]> = res.chunks(64).map(|c| c.try_into().unwrap()).collect();
+            let (si, sk) = special;
+            resv[si / 64][si % 64] = [0.0, -0.0, f32::NAN, f32::INFINITY, 1e30][sk];
+            let a_in = ActQuant { scale: in_scale, zero_point: in_zp, bits: BITS_16 };
+            let a_out = if eight {
+                ActQuant { scale: out_scale, zero_point: out_zp, bits: BITS_8 }
+            } else {
+                ActQuant { scale: out_scale, zero_point: 0, bits: BITS_16 }
+            };
+            let (g, b) = gb.split_at(64);
+            let mut want = (std::vec![[9.0f32; 64]; 20], std::vec![5i16; rows * h]);
+            layer_norm_rows_oracle(&resv, &codes, a_in, (&g[..h], &b[..h]), (&mut want.0, &mut want.1), a_out, (rows, h));
+            let mut got = (std::vec![[9.0f32; 64]; 20], std::vec![5i16; rows * h]);
+            let o = (a_out.scale, a_out.zero_point, a_out.qmin(), a_out.qmax());
+            prop_assert!(isa().layer_norm_rows_q(
+                &resv[..rows], (&codes[..rows * h], (in_scale, in_zp)), (&g[..h], &b[..h]),
+                (&mut got.0[..rows], &mut got.1), o, (rows, h),
+            ));
+            let bits = |v: &[[f32; 64]]| -> Vec<u32> {
+                v.iter().flat_map(|r| r.iter().map(|x| x.to_bits())).collect()
+            };
+            prop_assert_eq!(bits(&got.0[..rows]), bits(&want.0[..rows]));
+            prop_assert_eq!(got.1, want.1);
         }
     }
 

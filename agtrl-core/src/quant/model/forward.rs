@@ -706,6 +706,20 @@ fn layer_norm_rows<const H: usize>(
         h <= H && h > 0,
     ) {
         let (scale, zp) = (b.1.scale, b.1.zero_point);
+        // x86-64 with AVX2: the same operations in the same order, eight lanes at a time.
+        #[cfg(agtrl_avx2)]
+        if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+            && isa.layer_norm_rows_q(
+                res,
+                (codes, (scale, zp)),
+                (g, bs),
+                (res_out, out),
+                (a_out.scale, a_out.zero_point, a_out.qmin(), a_out.qmax()),
+                (rows, h),
+            )
+        {
+            return;
+        }
         let rows_in = res.iter().zip(codes.chunks_exact(h));
         for ((row_in, codes), (row_out, out)) in
             rows_in.zip(res_out.iter_mut().zip(out.chunks_exact_mut(h)))
