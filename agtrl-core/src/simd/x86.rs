@@ -209,6 +209,38 @@ impl Avx2Fma {
         true
     }
 
+    /// The int8 attention's `p·v` for 8 outputs (`forward::pv_accumulate`): `acc[t] += p_j ·
+    /// (v[j·h + base + t] − zp)` (wrapping) over the keys `j` of `mask` (ascending) with
+    /// `p_j ≠ 0` whose 8 values lie inside `v`. The same wrapping integer products and sums,
+    /// so the same bits.
+    pub(crate) fn pv8(
+        self,
+        probs: &[i32; 64],
+        mask: u64,
+        v: &[i16],
+        (h, base, zp): (usize, usize, i32),
+        acc: &mut [i32; 8],
+    ) {
+        // SAFETY: as in `linear`.
+        unsafe { pv8_avx2(probs, mask, v, (h, base, zp), acc) }
+    }
+
+    /// The attention scores of one 8-wide query head against the keys of `mask`:
+    /// `out[j] = Σ_t q[t]·k[j·h + off + t]` exact in 64 bits (`forward`'s `dot_i16_i64`), for
+    /// every allowed `j < 64` (0 for a key whose 8 codes are not all inside `k`, as the
+    /// portable kernel's empty window gives).
+    pub(crate) fn scores8(
+        self,
+        q: &[i16; 8],
+        k: &[i16],
+        (h, off): (usize, usize),
+        mask: u64,
+        out: &mut [i64; 64],
+    ) {
+        // SAFETY: as in `linear`.
+        unsafe { scores8_avx2(q, k, (h, off), mask, out) }
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -972,6 +1004,68 @@ fn layer_norm_rows_q_avx2<const H: usize>(
     }
 }
 
+/// The set bits of `mask`, ascending.
+#[inline]
+fn mask_bits(mut mask: u64) -> impl Iterator<Item = usize> {
+    core::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let j = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            j
+        })
+    })
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn pv8_avx2(
+    probs: &[i32; 64],
+    mask: u64,
+    v: &[i16],
+    (h, base, zp): (usize, usize, i32),
+    acc: &mut [i32; 8],
+) {
+    let zv = _mm256_set1_epi32(zp);
+    let mut a = load_i32(acc);
+    for j in mask_bits(mask) {
+        let Some(&p) = probs.get(j) else {
+            break;
+        };
+        if p == 0 {
+            continue;
+        }
+        let start = j * h + base;
+        let Some(vj) = v.get(start..).and_then(|s| s.first_chunk::<8>()) else {
+            continue;
+        };
+        let x = _mm256_sub_epi32(load_i16x8_as_i32(vj), zv);
+        a = _mm256_add_epi32(a, _mm256_mullo_epi32(_mm256_set1_epi32(p), x));
+    }
+    store_i32(acc, a);
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn scores8_avx2(q: &[i16; 8], k: &[i16], (h, off): (usize, usize), mask: u64, out: &mut [i64; 64]) {
+    // |q·k| ≤ 2^30 per product: exact in int32; the 8 products summed in int64.
+    let qv = load_i16x8_as_i32(q);
+    for j in mask_bits(mask) {
+        let Some(o) = out.get_mut(j) else {
+            break;
+        };
+        // A key past the buffer scores 0 (the portable empty window).
+        let Some(kj) = k.get(j * h + off..).and_then(|s| s.first_chunk::<8>()) else {
+            *o = 0;
+            continue;
+        };
+        let p = _mm256_mullo_epi32(qv, load_i16x8_as_i32(kj));
+        let s = _mm256_add_epi64(
+            _mm256_cvtepi32_epi64(_mm256_castsi256_si128(p)),
+            _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(p)),
+        );
+        let s = _mm_add_epi64(_mm256_castsi256_si128(s), _mm256_extracti128_si256::<1>(s));
+        *o = _mm_cvtsi128_si64(_mm_add_epi64(s, _mm_unpackhi_epi64(s, s)));
+    }
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -1343,6 +1437,61 @@ mod tests {
             };
             prop_assert_eq!(bits(&got.0[..rows]), bits(&want.0[..rows]));
             prop_assert_eq!(got.1, want.1);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 512 }))]
+
+        /// `p·v` of 8 outputs against the portable loop of `forward::pv_accumulate` (keys in
+        /// mask order, zero probabilities skipped, keys past the buffer skipped), and the
+        /// 8-wide scores against `dot_i16_i64` (0 past the buffer): bit for bit, with full
+        /// range codes (-32768 included) and any zero point.
+        #[test]
+        fn pv8_and_scores8_are_bit_exact(
+            (keys, heads) in (1usize..=64, 1usize..5),
+            mask in any::<u64>(),
+            probs in proptest::collection::vec(prop_oneof![Just(0i32), 0i32..=32768], 64),
+            codes in proptest::collection::vec(prop_oneof![Just(i16::MIN), any::<i16>()], 64 * 32),
+            zp in -255i32..=255,
+            q in proptest::array::uniform8(prop_oneof![Just(i16::MIN), any::<i16>()]),
+            short in 0usize..12,
+            acc0 in proptest::array::uniform8(any::<i32>()),
+        ) {
+            let h = 8 * heads;
+            let v = &codes[..(keys * h).saturating_sub(short)];
+            let probs: [i32; 64] = probs.try_into().unwrap();
+            let mask = if keys == 64 { mask } else { mask & ((1u64 << keys) - 1) };
+            for base in (0..h).step_by(8) {
+                let mut want = acc0;
+                for j in (0..64).filter(|j| mask >> j & 1 == 1) {
+                    let p = probs[j];
+                    if p == 0 {
+                        continue;
+                    }
+                    let Some(vj) = v.get(j * h + base..j * h + base + 8) else {
+                        continue;
+                    };
+                    for (a, x) in want.iter_mut().zip(vj) {
+                        *a = a.wrapping_add(p.wrapping_mul(i32::from(*x) - zp));
+                    }
+                }
+                let mut got = acc0;
+                isa().pv8(&probs, mask, v, (h, base, zp), &mut got);
+                prop_assert_eq!(got, want);
+
+                let mut scores = [7i64; 64];
+                isa().scores8(&q, v, (h, base), mask, &mut scores);
+                for j in 0..64 {
+                    let want = if mask >> j & 1 == 0 {
+                        7
+                    } else {
+                        let kj = v.get(j * h + base..j * h + base + 8).unwrap_or(&[]);
+                        crate::quant::kernels::dot_i16_i64(&q, kj)
+                    };
+                    prop_assert_eq!(scores[j], want, "j={}", j);
+                }
+            }
         }
     }
 

@@ -287,13 +287,30 @@ impl<'a> QModel<'a> {
                     let int_softmax = self.int_norm && !uniform;
                     let score_rq =
                         Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
+                    // Scores computed ahead of the softmax (x86-64 with AVX2).
+                    #[cfg(agtrl_avx2)]
+                    let mut pre_scores = [0i64; MAX_ROWS];
                     for hd in 0..heads {
                         let off = hd * dh;
                         for (i, mask) in allow.iter().enumerate().take(out_rows) {
                             let mask = mask & row_mask(rows);
                             let qi = window(q, i * h + off, dh);
+                            // x86-64 with AVX2, 8-wide heads with zero points 0: every allowed
+                            // key's score up front (the same exact int64 sums).
+                            #[cfg(agtrl_avx2)]
+                            let pre = match (zp0, <&[i16; 8]>::try_from(qi)) {
+                                (true, Ok(a)) => crate::simd::x86::Avx2Fma::detect().map(|isa| {
+                                    isa.scores8(a, k, (h, off), mask, &mut pre_scores);
+                                    &pre_scores
+                                }),
+                                _ => None,
+                            };
                             // |codes| <= 2^16 after the zero points: int64.
                             let score = |j: usize| -> i64 {
+                                #[cfg(agtrl_avx2)]
+                                if let Some(pre) = pre {
+                                    return pre.get(j).copied().unwrap_or(0);
+                                }
                                 let kj = window(k, j * h + off, dh);
                                 if let (true, Ok(a), Ok(b)) =
                                     (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
@@ -587,6 +604,14 @@ fn pv_accumulate(
     zp: i32,
     acc: &mut [i32; PV_LANES],
 ) {
+    // x86-64 with AVX2: 8 outputs per key in one vector (the same wrapping products).
+    #[cfg(agtrl_avx2)]
+    if n == PV_LANES
+        && let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+    {
+        isa.pv8(probs, mask, v, (h, base, zp), acc);
+        return;
+    }
     #[cfg(agtrl_dsp)]
     let pairs = n == PV_LANES && zp == 0;
     for j in MaskBits::new(mask) {
