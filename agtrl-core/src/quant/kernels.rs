@@ -581,17 +581,16 @@ impl LinearQ<'_> {
             let nc = ge - g;
             // Each channel's requantization, and its lanes for the vector form (used when
             // every channel of the group is a plain right shift).
-            let mut q = [Requant::new(0, 0); GROUP];
+            // `Requant::new`'s fields for a right shift (`shift < 0`), read straight from the
+            // pairs; the full `Requant`s only where a channel is not one.
             let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
             let mut lanes = true;
-            for (j, qj) in q.iter_mut().enumerate().take(nc) {
+            for (j, ((m, h), s)) in m.iter_mut().zip(&mut half).zip(&mut sh).enumerate().take(nc) {
                 let c = g + j;
-                *qj = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
-                lanes &= qj.multiplier != i32::MIN && qj.right > 0;
-                if let (Some(m), Some(h), Some(s)) = (m.get_mut(j), half.get_mut(j), sh.get_mut(j))
-                {
-                    (*m, *h, *s) = (qj.multiplier, qj.half, qj.right as i32 - 1);
-                }
+                let (mj, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
+                let right = shift.wrapping_neg().clamp(0, 31);
+                lanes &= mj != i32::MIN && right > 0;
+                (*m, *h, *s) = (mj, 1 << (right - 1).max(0), right - 1);
             }
             // Plain right shifts (every channel of a validated default export): the fused
             // kernel — accumulators, requantization, clamp and store in registers.
@@ -608,6 +607,11 @@ impl LinearQ<'_> {
                 continue;
             }
             // Else: accumulators in blocks of rows, each code requantized on its own.
+            let mut q = [Requant::new(0, 0); GROUP];
+            for (j, qj) in q.iter_mut().enumerate().take(nc) {
+                let c = g + j;
+                *qj = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
+            }
             let mut acc = [0i32; GROUP * ROWS];
             for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
                 let nr = xb.len() / k16;
