@@ -155,6 +155,13 @@ pub struct Multiplier64 {
 }
 
 impl Multiplier64 {
+    /// `(reduced, shift, round)`: [`Multiplier64::apply`] is `floor((x·reduced + round) /
+    /// 2^shift)` saturated to `i32` (for the x86-64 vector form of the embedding).
+    #[cfg(agtrl_avx2)]
+    pub(crate) fn parts(self) -> (i64, u32, i64) {
+        (self.reduced, self.shift, self.round)
+    }
+
     /// The channel's `(multiplier, shift)`, prepared.
     #[inline(always)]
     pub fn new(multiplier: i32, shift: i32) -> Self {

@@ -241,6 +241,46 @@ impl Avx2Fma {
         unsafe { scores8_avx2(q, k, (h, off), mask, out) }
     }
 
+    /// The int8 embedding of `n` staged rows (`forward`'s step 1, `staged` is `n × d` input
+    /// codes, `w` the `[h, d]` little-endian int16 weights): per channel `c` the int64
+    /// accumulator `acc = bias + Σ x·w`, its code `min(max(rq(acc), 0), hi − zp) + zp`
+    /// (`rq` the channel's `Multiplier64`, `floor((acc·reduced + round) / 2^shift)` saturated
+    /// to i32) into `codes[r·h + c]` and, with `res`, `max(acc as f32 · scale, 0)` (NaN → 0)
+    /// into `res[r][c]`. Computed in f64 lanes where every value is an integer below 2^53 —
+    /// exact, so the same bits as the integer code. `false` (nothing written) when that bound
+    /// is not proven (`d > 16`, `h > 64`, a bias of 2^36 or more, a shift outside 8..=46) or a
+    /// buffer is short.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn embed_rows<const H: usize>(
+        self,
+        (staged, n, d): (&[i16], usize, usize),
+        w: &[u8],
+        chan: &[EmbedChannel],
+        (codes, h): (&mut [i16], usize),
+        res: Option<&mut [[f32; H]]>,
+        (zp, hi): (i32, i32),
+    ) -> bool {
+        let ok = d > 0
+            && d <= 16
+            && h > 0
+            && h <= 64
+            && chan.len() >= h
+            && w.len() >= 2 * h * d
+            && staged.len() >= n * d
+            && codes.len() >= n * h
+            && res.as_ref().is_none_or(|r| r.len() >= n && h <= H)
+            && zp <= hi
+            && chan.iter().take(h).all(|c| {
+                c.bias.unsigned_abs() < 1 << 36 && (8..=46).contains(&c.shift) && (0..=0x7FFF).contains(&c.reduced)
+            });
+        if !ok {
+            return false;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { embed_rows_avx2((staged, n, d), w, chan, (codes, h), res, (zp, hi)) };
+        true
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -1066,6 +1106,147 @@ fn scores8_avx2(q: &[i16; 8], k: &[i16], (h, off): (usize, usize), mask: u64, ou
     }
 }
 
+/// One embedding channel's parameters for [`Avx2Fma::embed_rows`]: the int64 bias, the
+/// `Multiplier64` parts and the residual's f32 scale.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct EmbedChannel {
+    pub(crate) bias: i64,
+    pub(crate) reduced: i64,
+    pub(crate) shift: u32,
+    pub(crate) round: i64,
+    pub(crate) scale: f32,
+}
+
+/// 4 f64 lanes of 4 int32 (exact).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_i32x4_pd(a: &[i32; 4]) -> __m256d {
+    // SAFETY: `a` is 4 readable i32 (16 bytes); `loadu` has no alignment requirement.
+    _mm256_cvtepi32_pd(unsafe { _mm_loadu_si128(a.as_ptr().cast()) })
+}
+
+/// Loads 4 f64 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load_pd(a: &[f64; 4]) -> __m256d {
+    // SAFETY: `a` is 4 readable f64; `loadu` has no alignment requirement.
+    unsafe { _mm256_loadu_pd(a.as_ptr()) }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn embed_rows_avx2<const H: usize>(
+    (staged, n, d): (&[i16], usize, usize),
+    w: &[u8],
+    chan: &[EmbedChannel],
+    (codes, h): (&mut [i16], usize),
+    mut res: Option<&mut [[f32; H]]>,
+    (zp, hi): (i32, i32),
+) {
+    // The weights transposed to `[d][64]` (channel-contiguous), the channel constants as f64
+    // lanes; channels past `h` are zeros and never stored.
+    let mut wt = [[0i32; 64]; 16];
+    let (wp, _) = w.as_chunks::<2>();
+    for (c, row) in wp.chunks_exact(d).take(h).enumerate() {
+        for (col, b) in wt.iter_mut().zip(row) {
+            if let Some(slot) = col.get_mut(c) {
+                *slot = i32::from(i16::from_le_bytes(*b));
+            }
+        }
+    }
+    let mut cb = [[0f64; 64]; 4];
+    let mut scale = [0f32; 64];
+    for (c, ch) in chan.iter().take(h).enumerate() {
+        let [b, r, rd, inv] = &mut cb;
+        if let (Some(b), Some(r), Some(rd), Some(inv), Some(s)) =
+            (b.get_mut(c), r.get_mut(c), rd.get_mut(c), inv.get_mut(c), scale.get_mut(c))
+        {
+            // All exact: |bias| < 2^36, reduced ≤ 2^15, round and 2^-shift powers of two.
+            (*b, *r, *rd) = (ch.bias as f64, ch.reduced as f64, ch.round as f64);
+            *inv = f64::from_bits((1023 - u64::from(ch.shift)) << 52);
+            *s = ch.scale;
+        }
+    }
+    let (lo32, hi32) = (_mm256_set1_pd(-2147483648.0), _mm256_set1_pd(2147483647.0));
+    let (zero, top, zpv) = (
+        _mm256_setzero_si256(),
+        _mm256_set1_epi32(hi - zp),
+        _mm256_set1_epi32(zp),
+    );
+    let quads = h.div_ceil(4);
+    for (r, x) in staged.chunks_exact(d).take(n).enumerate() {
+        let xf: [f64; 16] = core::array::from_fn(|i| x.get(i).map_or(0.0, |v| f64::from(*v)));
+        let mut acc_q = [0f64; 64];
+        let mut ys = [0i32; 64];
+        for q in 0..quads {
+            let at = |a: &[f64; 64]| a.get(4 * q..).and_then(|s| s.first_chunk::<4>()).copied();
+            let (Some(b), Some(rd), Some(rn), Some(inv)) =
+                (at(&cb[0]), at(&cb[1]), at(&cb[2]), at(&cb[3]))
+            else {
+                continue;
+            };
+            // acc = bias + Σ x·w: integers below 2^37, exact in any order.
+            let mut acc = load_pd(&b);
+            for (xi, col) in xf.iter().zip(&wt).take(d) {
+                let Some(wq) = col.get(4 * q..).and_then(|s| s.first_chunk::<4>()) else {
+                    continue;
+                };
+                acc = _mm256_add_pd(acc, _mm256_mul_pd(_mm256_set1_pd(*xi), load_i32x4_pd(wq)));
+            }
+            // floor((acc·reduced + round) / 2^shift), |acc·reduced + round| < 2^53: exact.
+            let p = _mm256_add_pd(_mm256_mul_pd(acc, load_pd(&rd)), load_pd(&rn));
+            let y = _mm256_floor_pd(_mm256_mul_pd(p, load_pd(&inv)));
+            let y = _mm256_min_pd(_mm256_max_pd(y, lo32), hi32);
+            let yi = _mm256_cvttpd_epi32(y);
+            let acc_dst = acc_q.get_mut(4 * q..).and_then(|s| s.first_chunk_mut::<4>());
+            let y_dst = ys.get_mut(4 * q..).and_then(|s| s.first_chunk_mut::<4>());
+            if let (Some(a), Some(yd)) = (acc_dst, y_dst) {
+                // SAFETY: `a` is 4 writable f64 and `yd` 4 writable i32; no alignment needed.
+                unsafe {
+                    _mm256_storeu_pd(a.as_mut_ptr(), acc);
+                    _mm_storeu_si128(yd.as_mut_ptr().cast(), yi);
+                }
+            }
+        }
+        // Codes, 8 channels a vector: min(max(y, 0), hi − zp) + zp.
+        let row = codes.get_mut(r * h..(r + 1) * h).unwrap_or_default();
+        let (rq, rt) = row.as_chunks_mut::<8>();
+        let (yq, _) = ys.as_chunks::<8>();
+        for (dst, y) in rq.iter_mut().zip(yq) {
+            let v = _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(load_i32(y), zero), top), zpv);
+            let p = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(v, v));
+            store_i16x8(dst, _mm256_castsi256_si128(p));
+        }
+        let done = 8 * rq.len();
+        for (i, dst) in rt.iter_mut().enumerate() {
+            let y = ys.get(done + i).copied().unwrap_or(0);
+            *dst = (y.max(0).min(hi - zp) + zp) as i16;
+        }
+        // The f32 residual: (acc as f32)·scale, then max(·, 0) with NaN → 0.
+        if let Some(rrow) = res.as_deref_mut().and_then(|rs| rs.get_mut(r)) {
+            let rrow = rrow.get_mut(..h).unwrap_or_default();
+            let (fq, ft) = rrow.as_chunks_mut::<8>();
+            let (aq, _) = acc_q.as_chunks::<8>();
+            let (sq, _) = scale.as_chunks::<8>();
+            for ((dst, a), s) in fq.iter_mut().zip(aq).zip(sq) {
+                let [a0, a1, a2, a3, a4, a5, a6, a7] = *a;
+                let f = _mm256_set_m128(
+                    _mm256_cvtpd_ps(load_pd(&[a4, a5, a6, a7])),
+                    _mm256_cvtpd_ps(load_pd(&[a0, a1, a2, a3])),
+                );
+                let y = _mm256_mul_ps(f, load(s));
+                store(dst, _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GE_OQ>(y, _mm256_setzero_ps())));
+            }
+            let done = 8 * fq.len();
+            for (i, dst) in ft.iter_mut().enumerate() {
+                let a = acc_q.get(done + i).copied().unwrap_or(0.0);
+                let y = a as f32 * scale.get(done + i).copied().unwrap_or(0.0);
+                *dst = if y.is_nan() || y < 0.0 { 0.0 } else { y };
+            }
+        }
+    }
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -1492,6 +1673,54 @@ mod tests {
                     prop_assert_eq!(scores[j], want, "j={}", j);
                 }
             }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 512 }))]
+
+        /// The embedding rows against the portable per-channel code of `forward` (int64
+        /// `dot_i16_le_i64`, `Multiplier64::apply`, the clamp, `i64_to_f32`·scale and the
+        /// ReLU): the same codes and the same f32 bits, for full-range int16 inputs and
+        /// weights, biases up to 2^36, every shift, 16- and 8-bit output points.
+        #[test]
+        fn embed_rows_is_bit_exact(
+            (n, d, h) in (1usize..12, 1usize..=16, 1usize..=64),
+            x in proptest::collection::vec(prop_oneof![Just(i16::MIN), any::<i16>()], 12 * 16),
+            w in proptest::collection::vec(prop_oneof![Just(i16::MIN), any::<i16>()], 64 * 16),
+            bias in proptest::collection::vec(-(1i64 << 36) + 1..1i64 << 36, 64),
+            mult in proptest::collection::vec(0i32..i32::MAX, 64),
+            shift in proptest::collection::vec(crate::quant::fixed::MIN_SHIFT..=crate::quant::fixed::MAX_SHIFT_64, 64),
+            scales in proptest::collection::vec(1e-9f32..1e-3, 64),
+            (eight, zp) in (any::<bool>(), -128i32..=127),
+        ) {
+            use crate::quant::fixed::{Multiplier64, i64_to_f32};
+            let (zp, hi) = if eight { (zp, 127) } else { (0, 32767) };
+            let wb: Vec<u8> = w[..h * d].iter().flat_map(|v| v.to_le_bytes()).collect();
+            let staged = &x[..n * d];
+            let rqs: Vec<Multiplier64> = (0..h).map(|c| Multiplier64::new(mult[c], shift[c])).collect();
+            let chan: Vec<super::EmbedChannel> = (0..h)
+                .map(|c| {
+                    let (reduced, shift, round) = rqs[c].parts();
+                    super::EmbedChannel { bias: bias[c], reduced, shift, round, scale: scales[c] }
+                })
+                .collect();
+            let mut want = (std::vec![3i16; n * h], std::vec![[2.0f32; 64]; n]);
+            for c in 0..h {
+                let wrow = &wb[2 * c * d..2 * (c + 1) * d];
+                for r in 0..n {
+                    let acc = crate::quant::kernels::dot_i16_le_i64(&staged[r * d..(r + 1) * d], wrow, bias[c]);
+                    let y = rqs[c].apply(acc);
+                    want.0[r * h + c] = y.saturating_add(zp).clamp(zp, hi) as i16;
+                    let f = i64_to_f32(acc) * scales[c];
+                    want.1[r][c] = if f.is_nan() || f < 0.0 { 0.0 } else { f };
+                }
+            }
+            let mut got = (std::vec![3i16; n * h], std::vec![[2.0f32; 64]; n]);
+            prop_assert!(isa().embed_rows((staged, n, d), &wb, &chan, (&mut got.0, h), Some(&mut got.1[..]), (zp, hi)));
+            prop_assert_eq!(&got.0, &want.0);
+            let bits = |v: &[[f32; 64]]| -> Vec<u32> { v.iter().flat_map(|r| r.map(f32::to_bits)).collect() };
+            prop_assert_eq!(bits(&got.1), bits(&want.1));
         }
     }
 

@@ -177,6 +177,31 @@ impl<'a> QModel<'a> {
             let zp16 = zp == 0 && hi == 32767;
             let x_rows = x.get_mut(r0 * h..).unwrap_or(&mut []);
             let res_rows = res_a.get_mut(r0..).unwrap_or(&mut []);
+            // x86-64 with AVX2: every staged row through 8 channels at a time, in f64 lanes
+            // that hold the integer sums exactly (the same codes and residuals).
+            #[cfg(agtrl_avx2)]
+            if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+                && h <= 64
+            {
+                let mut chan = [crate::simd::x86::EmbedChannel::default(); 64];
+                for (c, ch) in chan.iter_mut().enumerate().take(h) {
+                    let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                    let (reduced, shift, round) = rq.parts();
+                    let scale = a_in.scale * emb.w_scale.at(c);
+                    *ch = crate::simd::x86::EmbedChannel {
+                        bias: emb.bias.get(c),
+                        reduced,
+                        shift,
+                        round,
+                        scale,
+                    };
+                }
+                let res = if f32_res { Some(&mut *res_rows) } else { None };
+                let w = emb.weights.as_bytes();
+                if isa.embed_rows((staged, n, d), w, &chan, (&mut *x_rows, h), res, (zp, hi)) {
+                    continue;
+                }
+            }
             for c in 0..h {
                 let wrow = emb
                     .weights
