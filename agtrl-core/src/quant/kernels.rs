@@ -301,8 +301,9 @@ impl Requant {
     }
 
     /// `(multiplier, 2^(right-1), right - 1)` when this is a plain right shift (the form the
-    /// `asm!` store loop takes, [`super::dsp::requant_store_i16`]); `None` otherwise.
-    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    /// `asm!` store loop takes, [`super::dsp::requant_store_i16`], and the AVX2 lanes);
+    /// `None` otherwise.
+    #[cfg(any(all(target_arch = "arm", agtrl_dsp), agtrl_avx2))]
     #[inline(always)]
     pub(crate) fn right_shift(self) -> Option<(i32, i32, u32)> {
         (self.multiplier != i32::MIN && self.right > 0).then_some((

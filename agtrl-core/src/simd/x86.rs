@@ -281,6 +281,25 @@ impl Avx2Fma {
         true
     }
 
+    /// 8 accumulators of one channel requantization `(m, half, sh)` (a plain right shift,
+    /// as [`Avx2Fma::requant_right8`]) stored as `clamp(y + zp, lo, hi)` codes (`lo ≤ hi`,
+    /// all int16): the attention context's store. `false` (nothing written) otherwise.
+    pub(crate) fn requant_store8(
+        self,
+        acc: &[i32; 8],
+        (m, half, sh): (i32, i32, i32),
+        (zp, lo, hi): (i32, i32, i32),
+        out: &mut [i16; 8],
+    ) -> bool {
+        let i16s = i32::from(i16::MIN)..=i32::from(i16::MAX);
+        if !(i16s.contains(&lo) && i16s.contains(&hi) && i16s.contains(&zp) && lo <= hi) {
+            return false;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { requant_store8_avx2(acc, (m, half, sh), (zp, lo, hi), out) };
+        true
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -1247,6 +1266,26 @@ fn embed_rows_avx2<const H: usize>(
     }
 }
 
+#[target_feature(enable = "avx2,fma")]
+fn requant_store8_avx2(
+    acc: &[i32; 8],
+    (m, half, sh): (i32, i32, i32),
+    (zp, lo, hi): (i32, i32, i32),
+    out: &mut [i16; 8],
+) {
+    let y = requant_right8_v(
+        load_i32(acc),
+        _mm256_set1_epi32(m),
+        _mm256_set1_epi32(half),
+        _mm256_set1_epi32(sh),
+    );
+    // As in `group_rows`: the clamp without the saturating add, then the exact pack.
+    let y = _mm256_min_epi32(_mm256_max_epi32(y, _mm256_set1_epi32(lo - zp)), _mm256_set1_epi32(hi - zp));
+    let y = _mm256_add_epi32(y, _mm256_set1_epi32(zp));
+    let p = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(y, y));
+    store_i16x8(out, _mm256_castsi256_si128(p));
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -1721,6 +1760,28 @@ mod tests {
             prop_assert_eq!(&got.0, &want.0);
             let bits = |v: &[[f32; 64]]| -> Vec<u32> { v.iter().flat_map(|r| r.map(f32::to_bits)).collect() };
             prop_assert_eq!(bits(&got.1), bits(&want.1));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 1024 }))]
+
+        /// The context store: `Requant::apply` + saturating zero point + clamp, bit for bit.
+        #[test]
+        fn requant_store8_is_bit_exact(
+            acc in proptest::array::uniform8(any::<i32>()),
+            mult in prop_oneof![Just(i32::MIN), Just(i32::MAX), 0i32..=i32::MAX],
+            shift in -31i32..=31,
+            (zp, a, b) in (-32768i32..=32767, -32768i32..=32767, -32768i32..=32767),
+        ) {
+            let (lo, hi) = (a.min(b), a.max(b));
+            let q = crate::quant::kernels::Requant::new(mult, shift);
+            let want: [i16; 8] = core::array::from_fn(|i| q.apply(acc[i]).saturating_add(zp).clamp(lo, hi) as i16);
+            if let Some((m, half, sh)) = q.right_shift() {
+                let mut got = [0i16; 8];
+                prop_assert!(isa().requant_store8(&acc, (m, half, sh as i32), (zp, lo, hi), &mut got));
+                prop_assert_eq!(got, want);
+            }
         }
     }
 

@@ -607,6 +607,17 @@ fn store_ctx(acc: &[i32], rq: Requant, a: ActQuant, out: Option<&mut [i16]>) {
         crate::quant::dsp::requant_store_i16(acc, p, crate::quant::dsp::Clamp16::Full, out, 1);
         return;
     }
+    // x86-64 with AVX2: 8 outputs in one vector (the same integer operations).
+    #[cfg(agtrl_avx2)]
+    if let (Some((m, half, sh)), Ok(acc8), Ok(out8)) = (
+        rq.right_shift(),
+        <&[i32; 8]>::try_from(acc),
+        <&mut [i16; 8]>::try_from(&mut *out),
+    ) && let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+        && isa.requant_store8(acc8, (m, half, sh as i32), (a.zero_point, a.qmin(), a.qmax()), out8)
+    {
+        return;
+    }
     for (slot, v) in out.iter_mut().zip(acc) {
         *slot = store(rq.apply(*v), a, false);
     }
