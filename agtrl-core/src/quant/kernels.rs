@@ -586,7 +586,17 @@ impl LinearQ<'_> {
             // pairs; the full `Requant`s only where a channel is not one.
             let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
             let mut lanes = true;
-            for (j, ((m, h), s)) in m.iter_mut().zip(&mut half).zip(&mut sh).enumerate().take(nc) {
+            // A whole group of aligned pairs: the lanes in one vector pass.
+            let pairs = self.requant.as_i32s().and_then(|p| p.get(2 * g..)?.first_chunk::<16>());
+            let vector = pairs.filter(|_| nc == GROUP).map(|p| isa.right_shift_lanes(p));
+            if let Some(v) = vector {
+                match v {
+                    Some([vm, vh, vs]) => (m, half, sh) = (vm, vh, vs),
+                    None => lanes = false,
+                }
+            }
+            let scalar = if vector.is_some() { 0 } else { nc };
+            for (j, ((m, h), s)) in m.iter_mut().zip(&mut half).zip(&mut sh).enumerate().take(scalar) {
                 let c = g + j;
                 let (mj, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
                 let right = shift.wrapping_neg().clamp(0, 31);

@@ -300,6 +300,15 @@ impl Avx2Fma {
         true
     }
 
+    /// The `(m, half, sh)` lanes of [`Avx2Fma::requant_right8`] for 8 interleaved
+    /// `(multiplier, shift)` pairs, as `Requant::new` derives them (`right = clamp(−shift, 0,
+    /// 31)`, `half = 2^(right−1)`, `sh = right − 1`); `None` unless every channel is a plain
+    /// right shift (`multiplier ≠ i32::MIN`, `right > 0`).
+    pub(crate) fn right_shift_lanes(self, pairs: &[i32; 16]) -> Option<[[i32; 8]; 3]> {
+        // SAFETY: as in `linear`.
+        unsafe { right_shift_lanes_avx2(pairs) }
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -1286,6 +1295,42 @@ fn requant_store8_avx2(
     store_i16x8(out, _mm256_castsi256_si128(p));
 }
 
+#[target_feature(enable = "avx2,fma")]
+fn right_shift_lanes_avx2(pairs: &[i32; 16]) -> Option<[[i32; 8]; 3]> {
+    let (a, b) = pairs.split_at(8);
+    let (Ok(a), Ok(b)) = (<&[i32; 8]>::try_from(a), <&[i32; 8]>::try_from(b)) else {
+        return None;
+    };
+    // Each half's multipliers to its low 128 bits, shifts to its high 128 bits.
+    let idx = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+    let (a, b) = (
+        _mm256_permutevar8x32_epi32(load_i32(a), idx),
+        _mm256_permutevar8x32_epi32(load_i32(b), idx),
+    );
+    let m = _mm256_permute2x128_si256::<0x20>(a, b);
+    let shift = _mm256_permute2x128_si256::<0x31>(a, b);
+    let zero = _mm256_setzero_si256();
+    let right = _mm256_max_epi32(
+        _mm256_min_epi32(_mm256_sub_epi32(zero, shift), _mm256_set1_epi32(31)),
+        zero,
+    );
+    let bad = _mm256_or_si256(
+        _mm256_cmpeq_epi32(m, _mm256_set1_epi32(i32::MIN)),
+        _mm256_cmpeq_epi32(right, zero),
+    );
+    if _mm256_movemask_epi8(bad) != 0 {
+        return None;
+    }
+    let sh = _mm256_sub_epi32(right, _mm256_set1_epi32(1));
+    let half = _mm256_sllv_epi32(_mm256_set1_epi32(1), sh);
+    let mut out = [[0i32; 8]; 3];
+    let [o0, o1, o2] = &mut out;
+    store_i32(o0, m);
+    store_i32(o1, half);
+    store_i32(o2, sh);
+    Some(out)
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -1760,6 +1805,41 @@ mod tests {
             prop_assert_eq!(&got.0, &want.0);
             let bits = |v: &[[f32; 64]]| -> Vec<u32> { v.iter().flat_map(|r| r.map(f32::to_bits)).collect() };
             prop_assert_eq!(bits(&got.1), bits(&want.1));
+        }
+    }
+
+    /// The vector right-shift lanes against `Requant::new`'s fields.
+    #[test]
+    fn right_shift_lanes_match_requant() {
+        let mut rng = crate::rng::Rng::new(5);
+        for i in 0..20_000u32 {
+            // Mostly all-right-shift groups (the common case), sometimes one odd channel.
+            let odd = (i % 3 == 0).then_some((rng.next_u64() % 8) as usize);
+            let pairs: [i32; 16] = core::array::from_fn(|j| {
+                let v = rng.next_u64() as i32;
+                let c = j / 2;
+                let pick = (rng.next_u64() % 6) as usize;
+                match (j % 2, odd == Some(c)) {
+                    (0, false) => v.wrapping_abs().max(0),
+                    (0, true) => [i32::MIN, 0, v, i32::MAX, 1 << 30, -5][pick],
+                    (_, false) => -1 - (v.rem_euclid(31)),
+                    (_, true) => [i32::MIN, 0, 7, -31, -32, v][pick],
+                }
+            });
+            let qs: Vec<crate::quant::kernels::Requant> = (0..8)
+                .map(|c| crate::quant::kernels::Requant::new(pairs[2 * c], pairs[2 * c + 1]))
+                .collect();
+            let want: Option<Vec<(i32, i32, u32)>> = qs.iter().map(|q| q.right_shift()).collect();
+            let got = isa().right_shift_lanes(&pairs);
+            match (got, want) {
+                (None, None) => {}
+                (Some([m, h, s]), Some(w)) => {
+                    for c in 0..8 {
+                        assert_eq!((m[c], h[c], s[c]), (w[c].0, w[c].1, w[c].2 as i32), "{pairs:?}");
+                    }
+                }
+                (g, w) => panic!("{pairs:?}: {g:?} vs {w:?}"),
+            }
         }
     }
 
