@@ -587,8 +587,13 @@ impl LinearQ<'_> {
             let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
             let mut lanes = true;
             // A whole group of aligned pairs: the lanes in one vector pass.
-            let pairs = self.requant.as_i32s().and_then(|p| p.get(2 * g..)?.first_chunk::<16>());
-            let vector = pairs.filter(|_| nc == GROUP).map(|p| isa.right_shift_lanes(p));
+            let pairs = self
+                .requant
+                .as_i32s()
+                .and_then(|p| p.get(2 * g..)?.first_chunk::<16>());
+            let vector = pairs
+                .filter(|_| nc == GROUP)
+                .map(|p| isa.right_shift_lanes(p));
             if let Some(v) = vector {
                 match v {
                     Some([vm, vh, vs]) => (m, half, sh) = (vm, vh, vs),
@@ -596,7 +601,13 @@ impl LinearQ<'_> {
                 }
             }
             let scalar = if vector.is_some() { 0 } else { nc };
-            for (j, ((m, h), s)) in m.iter_mut().zip(&mut half).zip(&mut sh).enumerate().take(scalar) {
+            for (j, ((m, h), s)) in m
+                .iter_mut()
+                .zip(&mut half)
+                .zip(&mut sh)
+                .enumerate()
+                .take(scalar)
+            {
                 let c = g + j;
                 let (mj, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
                 let right = shift.wrapping_neg().clamp(0, 31);
@@ -610,10 +621,12 @@ impl LinearQ<'_> {
                 *d = *s;
             }
             let clamp = (out.zero_point, out.lo, out.hi);
-            let dst = (out.buf.get_mut(g - c0..).unwrap_or_default(), out.stride, nc);
-            if lanes
-                && isa.requant_group_i16(xs, k16, w, &bias8, (&m, &half, &sh), clamp, dst)
-            {
+            let dst = (
+                out.buf.get_mut(g - c0..).unwrap_or_default(),
+                out.stride,
+                nc,
+            );
+            if lanes && isa.requant_group_i16(xs, k16, w, &bias8, (&m, &half, &sh), clamp, dst) {
                 g = ge;
                 continue;
             }

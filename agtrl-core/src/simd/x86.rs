@@ -205,7 +205,16 @@ impl Avx2Fma {
             return false;
         }
         // SAFETY: as in `linear`.
-        unsafe { layer_norm_rows_q_avx2(residual, (codes, a), (gain, bias), (out_f32, out), o, (rows, h)) };
+        unsafe {
+            layer_norm_rows_q_avx2(
+                residual,
+                (codes, a),
+                (gain, bias),
+                (out_f32, out),
+                o,
+                (rows, h),
+            )
+        };
         true
     }
 
@@ -271,7 +280,9 @@ impl Avx2Fma {
             && res.as_ref().is_none_or(|r| r.len() >= n && h <= H)
             && zp <= hi
             && chan.iter().take(h).all(|c| {
-                c.bias.unsigned_abs() < 1 << 36 && (8..=46).contains(&c.shift) && (0..=0x7FFF).contains(&c.reduced)
+                c.bias.unsigned_abs() < 1 << 36
+                    && (8..=46).contains(&c.shift)
+                    && (0..=0x7FFF).contains(&c.reduced)
             });
         if !ok {
             return false;
@@ -307,6 +318,32 @@ impl Avx2Fma {
     pub(crate) fn right_shift_lanes(self, pairs: &[i32; 16]) -> Option<[[i32; 8]; 3]> {
         // SAFETY: as in `linear`.
         unsafe { right_shift_lanes_avx2(pairs) }
+    }
+
+    /// The int8 float-norm softmax's exponentials and probabilities over the first `n ≤ 64`
+    /// keys (`forward::attention_probs`): `z[j] = libm::expf(z[j] − max)` for every `j < n`
+    /// ([`expf8`], the same algorithm lane by lane: the same bits), then `sum` of the keys of
+    /// `mask` in ascending order (scalar, the portable order), then `probs[j] =
+    /// round_to_i32(z[j] / sum · one)` for the keys of `mask` (the other entries untouched).
+    pub(crate) fn softmax_q15_f32(
+        self,
+        z: &mut [f32; 64],
+        (n, max): (usize, f32),
+        mask: u64,
+        one: f32,
+        probs: &mut [i32; 64],
+    ) {
+        // SAFETY: as in `linear`.
+        unsafe { softmax_q15_f32_avx2(z, (n, max), mask, one, probs) }
+    }
+
+    /// [`expf8`] of 8 lanes, for tests.
+    #[cfg(test)]
+    pub(crate) fn expf8(self, x: [f32; 8]) -> [f32; 8] {
+        let mut z = x;
+        // SAFETY: as in `linear`.
+        unsafe { expf8_array(&mut z) };
+        z
     }
 
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
@@ -879,9 +916,7 @@ fn group_rows<const K16: usize>(
         let codes = _mm256_castsi256_si128(p);
         let start = r * stride;
         if nc == 8
-            && let Some(dst) = out
-                .get_mut(start..)
-                .and_then(|o| o.first_chunk_mut::<8>())
+            && let Some(dst) = out.get_mut(start..).and_then(|o| o.first_chunk_mut::<8>())
         {
             store_i16x8(dst, codes);
         } else {
@@ -968,10 +1003,16 @@ fn quantize8(y: __m256, s: __m256, zp: __m256i, lo: __m256i, hi: __m256i) -> __m
     let v = _mm256_div_ps(y, s);
     let v = _mm256_and_ps(v, _mm256_cmp_ps::<_CMP_ORD_Q>(v, v));
     let lim = _mm256_set1_ps(65536.0);
-    let v = _mm256_min_ps(_mm256_max_ps(v, _mm256_sub_ps(_mm256_setzero_ps(), lim)), lim);
+    let v = _mm256_min_ps(
+        _mm256_max_ps(v, _mm256_sub_ps(_mm256_setzero_ps(), lim)),
+        lim,
+    );
     let t = _mm256_cvttps_epi32(v);
     let f = _mm256_sub_ps(v, _mm256_cvtepi32_ps(t));
-    let q = _mm256_add_epi32(_mm256_add_epi32(t, _mm256_cvttps_epi32(_mm256_add_ps(f, f))), zp);
+    let q = _mm256_add_epi32(
+        _mm256_add_epi32(t, _mm256_cvttps_epi32(_mm256_add_ps(f, f))),
+        zp,
+    );
     let q = _mm256_min_epi32(_mm256_max_epi32(q, lo), hi);
     _mm256_castsi256_si128(_mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(q, q)))
 }
@@ -1004,7 +1045,10 @@ fn layer_norm_rows_q_avx2<const H: usize>(
         _mm256_set1_epi32(o.3),
     );
     let hf = h as f32;
-    let (gain, bias) = (gain.get(..h).unwrap_or_default(), bias.get(..h).unwrap_or_default());
+    let (gain, bias) = (
+        gain.get(..h).unwrap_or_default(),
+        bias.get(..h).unwrap_or_default(),
+    );
     let (gq, gt) = gain.as_chunks::<8>();
     let (bq, bt) = bias.as_chunks::<8>();
     let res = residual.get(..rows).unwrap_or_default();
@@ -1013,7 +1057,9 @@ fn layer_norm_rows_q_avx2<const H: usize>(
         let r0 = blk * B;
         // t = x + scale·(q − zp) into the output rows (overwritten by y below).
         for (i, (xr, tr)) in rb.iter().zip(ob.iter_mut()).enumerate() {
-            let q = codes.get((r0 + i) * h..(r0 + i + 1) * h).unwrap_or_default();
+            let q = codes
+                .get((r0 + i) * h..(r0 + i + 1) * h)
+                .unwrap_or_default();
             let (xq, xt) = xr.get(..h).unwrap_or_default().as_chunks::<8>();
             let (qq, qt) = q.as_chunks::<8>();
             let t = tr.get_mut(..h).unwrap_or_default();
@@ -1047,12 +1093,20 @@ fn layer_norm_rows_q_avx2<const H: usize>(
         let mut inv = [0f32; B];
         for (iv, v) in inv.iter_mut().zip(var) {
             // IEEE square root (`sqrtss`, the value `libm::sqrtf` returns), VEX-encoded.
-            *iv = 1.0 / _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(v / hf + crate::quant::model::LN_EPS)));
+            *iv = 1.0
+                / _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(
+                    v / hf + crate::quant::model::LN_EPS,
+                )));
         }
         for (i, tr) in ob.iter_mut().enumerate() {
-            let (m, iv) = (mean.get(i).copied().unwrap_or(0.0), inv.get(i).copied().unwrap_or(0.0));
+            let (m, iv) = (
+                mean.get(i).copied().unwrap_or(0.0),
+                inv.get(i).copied().unwrap_or(0.0),
+            );
             let (mv, ivv) = (_mm256_set1_ps(m), _mm256_set1_ps(iv));
-            let code = out.get_mut((r0 + i) * h..(r0 + i + 1) * h).unwrap_or_default();
+            let code = out
+                .get_mut((r0 + i) * h..(r0 + i + 1) * h)
+                .unwrap_or_default();
             let (cq, ct) = code.as_chunks_mut::<8>();
             let t = tr.get_mut(..h).unwrap_or_default();
             let (tq, tt) = t.as_chunks_mut::<8>();
@@ -1186,9 +1240,13 @@ fn embed_rows_avx2<const H: usize>(
     let mut scale = [0f32; 64];
     for (c, ch) in chan.iter().take(h).enumerate() {
         let [b, r, rd, inv] = &mut cb;
-        if let (Some(b), Some(r), Some(rd), Some(inv), Some(s)) =
-            (b.get_mut(c), r.get_mut(c), rd.get_mut(c), inv.get_mut(c), scale.get_mut(c))
-        {
+        if let (Some(b), Some(r), Some(rd), Some(inv), Some(s)) = (
+            b.get_mut(c),
+            r.get_mut(c),
+            rd.get_mut(c),
+            inv.get_mut(c),
+            scale.get_mut(c),
+        ) {
             // All exact: |bias| < 2^36, reduced ≤ 2^15, round and 2^-shift powers of two.
             (*b, *r, *rd) = (ch.bias as f64, ch.reduced as f64, ch.round as f64);
             *inv = f64::from_bits((1023 - u64::from(ch.shift)) << 52);
@@ -1226,7 +1284,9 @@ fn embed_rows_avx2<const H: usize>(
             let y = _mm256_floor_pd(_mm256_mul_pd(p, load_pd(&inv)));
             let y = _mm256_min_pd(_mm256_max_pd(y, lo32), hi32);
             let yi = _mm256_cvttpd_epi32(y);
-            let acc_dst = acc_q.get_mut(4 * q..).and_then(|s| s.first_chunk_mut::<4>());
+            let acc_dst = acc_q
+                .get_mut(4 * q..)
+                .and_then(|s| s.first_chunk_mut::<4>());
             let y_dst = ys.get_mut(4 * q..).and_then(|s| s.first_chunk_mut::<4>());
             if let (Some(a), Some(yd)) = (acc_dst, y_dst) {
                 // SAFETY: `a` is 4 writable f64 and `yd` 4 writable i32; no alignment needed.
@@ -1241,7 +1301,10 @@ fn embed_rows_avx2<const H: usize>(
         let (rq, rt) = row.as_chunks_mut::<8>();
         let (yq, _) = ys.as_chunks::<8>();
         for (dst, y) in rq.iter_mut().zip(yq) {
-            let v = _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(load_i32(y), zero), top), zpv);
+            let v = _mm256_add_epi32(
+                _mm256_min_epi32(_mm256_max_epi32(load_i32(y), zero), top),
+                zpv,
+            );
             let p = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(v, v));
             store_i16x8(dst, _mm256_castsi256_si128(p));
         }
@@ -1263,7 +1326,10 @@ fn embed_rows_avx2<const H: usize>(
                     _mm256_cvtpd_ps(load_pd(&[a0, a1, a2, a3])),
                 );
                 let y = _mm256_mul_ps(f, load(s));
-                store(dst, _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GE_OQ>(y, _mm256_setzero_ps())));
+                store(
+                    dst,
+                    _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GE_OQ>(y, _mm256_setzero_ps())),
+                );
             }
             let done = 8 * fq.len();
             for (i, dst) in ft.iter_mut().enumerate() {
@@ -1289,7 +1355,10 @@ fn requant_store8_avx2(
         _mm256_set1_epi32(sh),
     );
     // As in `group_rows`: the clamp without the saturating add, then the exact pack.
-    let y = _mm256_min_epi32(_mm256_max_epi32(y, _mm256_set1_epi32(lo - zp)), _mm256_set1_epi32(hi - zp));
+    let y = _mm256_min_epi32(
+        _mm256_max_epi32(y, _mm256_set1_epi32(lo - zp)),
+        _mm256_set1_epi32(hi - zp),
+    );
     let y = _mm256_add_epi32(y, _mm256_set1_epi32(zp));
     let p = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(y, y));
     store_i16x8(out, _mm256_castsi256_si128(p));
@@ -1329,6 +1398,124 @@ fn right_shift_lanes_avx2(pairs: &[i32; 16]) -> Option<[[i32; 8]; 3]> {
     store_i32(o1, half);
     store_i32(o2, sh);
     Some(out)
+}
+
+#[cfg(test)]
+#[target_feature(enable = "avx2,fma")]
+fn expf8_array(z: &mut [f32; 8]) {
+    store(z, expf8(load(z)));
+}
+
+/// `libm::expf` (FreeBSD `e_expf.c`, libm 0.2) of 8 lanes: the same special cases, argument
+/// reduction, rational approximation and `scalbnf`, each branch computed for every lane and
+/// selected per lane, every operation the scalar code's (no FMA, the same order) — so the
+/// same bits for every input, NaN included.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn expf8(x: __m256) -> __m256 {
+    // libm's constants, by their bits.
+    const LN2_HI: f32 = f32::from_bits(0x3f31_7200);
+    const LN2_LO: f32 = f32::from_bits(0x35bf_be8e);
+    const INV_LN2: f32 = f32::from_bits(0x3fb8_aa3b);
+    const P1: f32 = f32::from_bits(0x3e2a_aa8f); // 0xaaaa8f.0p-26
+    const P2: f32 = f32::from_bits(0xbb35_5215); // -0xb55215.0p-32
+    let ps = |v: f32| _mm256_set1_ps(v);
+    let ep = |v: u32| _mm256_set1_epi32(v as i32);
+    let bits = _mm256_castps_si256(x);
+    let hx = _mm256_and_si256(bits, ep(0x7fff_ffff));
+    let neg = _mm256_srai_epi32::<31>(bits); // all ones where the sign is set
+    let gt = |a: __m256i, b: u32| _mm256_cmpgt_epi32(a, ep(b));
+    let ge = |a: __m256i, b: u32| _mm256_cmpgt_epi32(a, ep(b - 1));
+    // Argument reduction: k = trunc(INV_LN2·x ± 0.5) beyond 1.5 ln2, ±1 beyond 0.5 ln2.
+    let half = _mm256_blendv_ps(ps(0.5), ps(-0.5), _mm256_castsi256_ps(neg));
+    let k_far = _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(ps(INV_LN2), x), half));
+    let k_near = _mm256_or_si256(neg, ep(1)); // 1 − 2·sign: 1 or −1
+    let k = _mm256_blendv_epi8(k_near, k_far, gt(hx, 0x3f85_1592));
+    let reduce = gt(hx, 0x3eb1_7218);
+    let k = _mm256_and_si256(k, reduce);
+    let kf = _mm256_cvtepi32_ps(k);
+    let hi_r = _mm256_sub_ps(x, _mm256_mul_ps(kf, ps(LN2_HI)));
+    let lo_r = _mm256_mul_ps(kf, ps(LN2_LO));
+    let reduce_f = _mm256_castsi256_ps(reduce);
+    let hi = _mm256_blendv_ps(x, hi_r, reduce_f);
+    let lo = _mm256_blendv_ps(_mm256_setzero_ps(), lo_r, reduce_f);
+    let xr = _mm256_blendv_ps(x, _mm256_sub_ps(hi_r, lo_r), reduce_f);
+    let xx = _mm256_mul_ps(xr, xr);
+    let c = _mm256_sub_ps(
+        xr,
+        _mm256_mul_ps(xx, _mm256_add_ps(ps(P1), _mm256_mul_ps(xx, ps(P2)))),
+    );
+    let q = _mm256_div_ps(_mm256_mul_ps(xr, c), _mm256_sub_ps(ps(2.0), c));
+    let y = _mm256_add_ps(ps(1.0), _mm256_add_ps(_mm256_sub_ps(q, lo), hi));
+    // scalbnf(y, k): k > 127 pre-scales by 2^127, k < −126 by 2^−102 (k ≥ −150 here, so
+    // once is enough), then one multiply by 2^k.
+    let up = _mm256_cmpgt_epi32(k, ep(127));
+    let down = _mm256_cmpgt_epi32(ep(-126i32 as u32), k);
+    let y = _mm256_blendv_ps(
+        y,
+        _mm256_mul_ps(y, ps(f32::from_bits(0x7f00_0000))),
+        _mm256_castsi256_ps(up),
+    );
+    let pre = f32::from_bits(0x0080_0000) * f32::from_bits(0x4b80_0000); // 2^-126 · 2^24
+    let y = _mm256_blendv_ps(y, _mm256_mul_ps(y, ps(pre)), _mm256_castsi256_ps(down));
+    let k = _mm256_sub_epi32(k, _mm256_and_si256(up, ep(127)));
+    let k = _mm256_add_epi32(k, _mm256_and_si256(down, ep(102)));
+    let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(k, ep(127))));
+    let normal = _mm256_mul_ps(y, scale);
+    // |x| ≤ 2^-14: 1 + x.
+    let tiny = _mm256_castsi256_ps(_mm256_cmpgt_epi32(ep(0x3900_0001), hx));
+    let r = _mm256_blendv_ps(normal, _mm256_add_ps(ps(1.0), x), tiny);
+    // Special cases, in the scalar code's order of precedence (last blend wins).
+    let under = _mm256_castsi256_ps(_mm256_and_si256(neg, ge(hx, 0x42cf_f1b5)));
+    let r = _mm256_blendv_ps(r, _mm256_setzero_ps(), under);
+    let over = _mm256_castsi256_ps(_mm256_andnot_si256(neg, ge(hx, 0x42b1_7218)));
+    let r = _mm256_blendv_ps(r, _mm256_mul_ps(x, ps(f32::from_bits(0x7f00_0000))), over);
+    let nan = _mm256_castsi256_ps(gt(hx, 0x7f80_0000));
+    _mm256_blendv_ps(r, x, nan)
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn softmax_q15_f32_avx2(
+    z: &mut [f32; 64],
+    (n, max): (usize, f32),
+    mask: u64,
+    one: f32,
+    probs: &mut [i32; 64],
+) {
+    let n = n.min(64);
+    let mv = _mm256_set1_ps(max);
+    let (zq, _) = z.as_chunks_mut::<8>();
+    for c in zq.iter_mut().take(n.div_ceil(8)) {
+        store(c, expf8(_mm256_sub_ps(load(c), mv)));
+    }
+    let (zq, _) = z.as_chunks::<8>();
+    let mut sum = 0f32;
+    for j in mask_bits(mask) {
+        sum += z.get(j).copied().unwrap_or(0.0);
+    }
+    // round_to_i32(e / sum · one) of 8 keys a vector (NaN → 0 and the ±2^16 clamp first,
+    // as `quantize8`), stored for the keys of `mask` only.
+    let (sv, ov) = (_mm256_set1_ps(sum), _mm256_set1_ps(one));
+    let lim = _mm256_set1_ps(65536.0);
+    let bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let (pq, _) = probs.as_chunks_mut::<8>();
+    for (i, (c, p)) in zq.iter().zip(pq).enumerate().take(n.div_ceil(8)) {
+        let m8 = (mask >> (8 * i)) as u8;
+        if m8 == 0 {
+            continue;
+        }
+        let v = _mm256_mul_ps(_mm256_div_ps(load(c), sv), ov);
+        let v = _mm256_and_ps(v, _mm256_cmp_ps::<_CMP_ORD_Q>(v, v));
+        let v = _mm256_min_ps(
+            _mm256_max_ps(v, _mm256_sub_ps(_mm256_setzero_ps(), lim)),
+            lim,
+        );
+        let t = _mm256_cvttps_epi32(v);
+        let f = _mm256_sub_ps(v, _mm256_cvtepi32_ps(t));
+        let r = _mm256_add_epi32(t, _mm256_cvttps_epi32(_mm256_add_ps(f, f)));
+        let keep = _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(i32::from(m8)), bit), bit);
+        store_i32(p, _mm256_blendv_epi8(load_i32(p), r, keep));
+    }
 }
 
 /// Loads 8 int32 lanes.
@@ -1641,7 +1828,11 @@ mod tests {
         let mut tmp = [0f32; H];
         for r in 0..rows {
             let mut mean = 0f32;
-            for ((t, x), q) in tmp.iter_mut().zip(&res[r][..h]).zip(&codes[r * h..(r + 1) * h]) {
+            for ((t, x), q) in tmp
+                .iter_mut()
+                .zip(&res[r][..h])
+                .zip(&codes[r * h..(r + 1) * h])
+            {
                 *t = x + scale * (i32::from(*q) - zp) as f32;
                 mean += *t;
             }
@@ -1835,7 +2026,11 @@ mod tests {
                 (None, None) => {}
                 (Some([m, h, s]), Some(w)) => {
                     for c in 0..8 {
-                        assert_eq!((m[c], h[c], s[c]), (w[c].0, w[c].1, w[c].2 as i32), "{pairs:?}");
+                        assert_eq!(
+                            (m[c], h[c], s[c]),
+                            (w[c].0, w[c].1, w[c].2 as i32),
+                            "{pairs:?}"
+                        );
                     }
                 }
                 (g, w) => panic!("{pairs:?}: {g:?} vs {w:?}"),
@@ -1862,6 +2057,86 @@ mod tests {
                 prop_assert!(isa().requant_store8(&acc, (m, half, sh as i32), (zp, lo, hi), &mut got));
                 prop_assert_eq!(got, want);
             }
+        }
+    }
+
+    /// The lane-wise `libm::expf` against `libm::expf`, bit for bit: every 251st f32 bit
+    /// pattern (all signs, exponents, NaNs and infinities), a dense sweep of the softmax's
+    /// range `[-110, 1]`, and the branch boundaries of the scalar code.
+    #[test]
+    fn expf8_is_libm_bit_for_bit() {
+        let isa = isa();
+        let check = |xs: [f32; 8]| {
+            let got = isa.expf8(xs);
+            for (g, x) in got.iter().zip(xs) {
+                let want = libm::expf(x);
+                assert!(
+                    g.to_bits() == want.to_bits() || (g.is_nan() && want.is_nan()),
+                    "x={x:e} ({:#x}): {g:e} vs {want:e}",
+                    x.to_bits()
+                );
+            }
+        };
+        let stride = if cfg!(miri) { 1 << 24 } else { 251 };
+        let mut b = 0u64;
+        while b < 1 << 32 {
+            check(core::array::from_fn(|i| {
+                f32::from_bits((b + i as u64 * stride) as u32)
+            }));
+            b += 8 * stride;
+        }
+        let steps = if cfg!(miri) { 1_000 } else { 4_000_000 };
+        for i in (0..steps).step_by(8) {
+            check(core::array::from_fn(|j| {
+                -110.0 + 111.0 * (i + j) as f32 / steps as f32
+            }));
+        }
+        for edge in [
+            0x42aeac50u32,
+            0x42b17218,
+            0x42cff1b5,
+            0x3eb17218,
+            0x3f851592,
+            0x39000000,
+        ] {
+            for d in -4i32..=4 {
+                let h = edge.wrapping_add_signed(d);
+                check(core::array::from_fn(|i| {
+                    f32::from_bits(h | if i % 2 == 0 { 0 } else { 1 << 31 })
+                }));
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 512 }))]
+
+        /// The float-norm softmax's exponentials, sum and Q15 probabilities against the
+        /// portable loop of `forward::attention_probs`: the same probabilities, bit for bit.
+        #[test]
+        fn softmax_q15_f32_is_bit_exact(
+            n in 1usize..=64,
+            mask in any::<u64>(),
+            z in proptest::collection::vec(-120.0f32..30.0, 64),
+        ) {
+            let mask = if n == 64 { mask } else { mask & ((1u64 << n) - 1) };
+            prop_assume!(mask != 0);
+            let z: [f32; 64] = z.try_into().unwrap();
+            let max = (0..64).filter(|j| mask >> j & 1 == 1).map(|j| z[j]).fold(f32::NEG_INFINITY, f32::max);
+            let mut want = [-1i32; 64];
+            let mut zw = z;
+            let mut sum = 0f32;
+            for j in (0..64).filter(|j| mask >> j & 1 == 1) {
+                zw[j] = libm::expf(zw[j] - max);
+                sum += zw[j];
+            }
+            for j in (0..64).filter(|j| mask >> j & 1 == 1) {
+                want[j] = crate::quant::fixed::round_to_i32(zw[j] / sum * 32768.0);
+            }
+            let mut got = [-1i32; 64];
+            let mut zg = z;
+            isa().softmax_q15_f32(&mut zg, (n, max), mask, 32768.0, &mut got);
+            prop_assert_eq!(got, want);
         }
     }
 

@@ -614,7 +614,12 @@ fn store_ctx(acc: &[i32], rq: Requant, a: ActQuant, out: Option<&mut [i16]>) {
         <&[i32; 8]>::try_from(acc),
         <&mut [i16; 8]>::try_from(&mut *out),
     ) && let Some(isa) = crate::simd::x86::Avx2Fma::detect()
-        && isa.requant_store8(acc8, (m, half, sh as i32), (a.zero_point, a.qmin(), a.qmax()), out8)
+        && isa.requant_store8(
+            acc8,
+            (m, half, sh as i32),
+            (a.zero_point, a.qmin(), a.qmax()),
+            out8,
+        )
     {
         return;
     }
@@ -726,6 +731,13 @@ fn attention_probs(
         }
     }
     probe(Phase::Softmax);
+    // x86-64 with AVX2: libm's `expf` lane by lane (the same bits), the same sum and division.
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect() {
+        isa.softmax_q15_f32(z, (rows, max), mask, PROB_ONE as f32, probs);
+        probe(Phase::Attention);
+        return;
+    }
     let mut sum = 0f32;
     for j in MaskBits::new(mask) {
         if let Some(zj) = z.get_mut(j) {
