@@ -52,8 +52,7 @@ fn hardware_peak() -> Option<(f64, f64, &'static str)> {
 
 fn main() {
     // Criterion-style flags (e.g. `--bench`) are accepted and ignored.
-    let peak = if std::env::var("PROF_ONLY").is_ok() { 1.0 } else { common::measured_peak_gflops() };
-    let _peak = common::measured_peak_gflops();
+    let peak = common::measured_peak_gflops();
     let hw = hardware_peak();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
@@ -110,13 +109,6 @@ fn main() {
     common::agent_step(&f32_model, &scene, &graphs, me, &mut obs, &mut scratch);
     let rows = obs.n_rows();
     let cfg = *f32_model.config();
-    if let Ok(which) = std::env::var("PROF_ONLY") {
-        let m = match which.as_str() { "f32" => &f32_model, "int8" => &int8_model, _ => &int_norm_model };
-        for _ in 0..200_000 {
-            black_box(common::agent_step(m, &scene, &graphs, me, &mut obs, &mut scratch));
-        }
-        return;
-    }
     for (name, model) in [
         ("one agent, f32", &f32_model),
         ("one agent, int8", &int8_model),

@@ -1938,14 +1938,14 @@ mod tests {
 
                 let mut scores = [7i64; 64];
                 isa().scores8(&q, v, (h, base), mask, &mut scores);
-                for j in 0..64 {
+                for (j, got) in scores.iter().enumerate() {
                     let want = if mask >> j & 1 == 0 {
                         7
                     } else {
                         let kj = v.get(j * h + base..j * h + base + 8).unwrap_or(&[]);
                         crate::quant::kernels::dot_i16_i64(&q, kj)
                     };
-                    prop_assert_eq!(scores[j], want, "j={}", j);
+                    prop_assert_eq!(*got, want, "j={}", j);
                 }
             }
         }
