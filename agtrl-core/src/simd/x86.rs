@@ -346,6 +346,41 @@ impl Avx2Fma {
         z
     }
 
+    /// The int-norm LayerNorm of `rows` rows (`forward::layer_norm_rows_int` with aligned
+    /// parameters): per row [`crate::quant::intnorm::layer_norm_row`] of `res[r]`, `add[r]`
+    /// (`h` codes each) with the channel parameters `(gain[i], bias[i])` into `out[r]`. Its
+    /// two passes over the row on 8 lanes (the same wrapping int32 products, the sum of
+    /// squares widened to u64) and its per-row multiplier in scalar code, the same steps: the
+    /// same codes. `false` (nothing written) when a buffer is short or the output range is
+    /// not int16.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn layer_norm_rows_int(
+        self,
+        p: &crate::quant::intnorm::NormQ,
+        (res, add): (&[i16], &[i16]),
+        (gain, bias): (&[i32], &[i32]),
+        o: crate::quant::intnorm::NormOut,
+        out: &mut [i16],
+        (rows, h): (usize, usize),
+    ) -> bool {
+        let i16s = i32::from(i16::MIN)..=i32::from(i16::MAX);
+        if h == 0
+            || h > 1024
+            || res.len() < rows * h
+            || add.len() < rows * h
+            || out.len() < rows * h
+            || gain.len() < h
+            || bias.len() < h
+            || !(i16s.contains(&o.zero_point) && i16s.contains(&o.lo) && i16s.contains(&o.hi))
+            || o.lo > o.hi
+        {
+            return false;
+        }
+        // SAFETY: as in `linear`.
+        unsafe { layer_norm_rows_int_avx2(p, (res, add), (gain, bias), o, out, (rows, h)) };
+        true
+    }
+
     /// `exp(x)` of 8 lanes (the attention's polynomial), for tests and benches.
     #[cfg(test)]
     pub(crate) fn exp8(self, x: [f32; 8]) -> [f32; 8] {
@@ -1518,6 +1553,147 @@ fn softmax_q15_f32_avx2(
     }
 }
 
+/// Steps 2–3 of [`crate::quant::intnorm::layer_norm_row`] (copied statement for statement;
+/// `layer_norm_rows_int_is_bit_exact` holds the two together): the row's `(m, sh, off)` from
+/// `Σ t` and `Σ t²`.
+#[inline]
+fn int_norm_multiplier(
+    p: &crate::quant::intnorm::NormQ,
+    sum: i32,
+    sq: u64,
+    h: usize,
+) -> (i32, u32, i32) {
+    let hi = h as i32;
+    let mean = sum.wrapping_add(hi / 2).div_euclid(hi);
+    let (mu, s1) = (i64::from(mean), i64::from(sum));
+    let dev = (sq as i64)
+        .wrapping_sub(2 * mu * s1)
+        .wrapping_add(i64::from(hi) * mu * mu);
+    let v = (dev.max(0) as u64).saturating_add(p.eps_h).max(1);
+    let bits = 64 - v.leading_zeros() as i32;
+    let (vn, e) = if bits <= 30 {
+        let e = (30 - bits) / 2;
+        (v << (2 * e), e)
+    } else {
+        let e = (bits - 29) / 2;
+        (v >> (2 * e), -e)
+    };
+    let s = crate::quant::intnorm::isqrt_u32(vn as u32).max(1);
+    let m0 = p.sqrt_h_norm / s;
+    let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
+    let mut m = (m0 >> z) as i32;
+    let mut sh = 3 - e + p.sqrt_h_shift - z;
+    if sh < 0 {
+        m = m.wrapping_shl((-sh) as u32);
+        sh = 0;
+    }
+    let sh = sh.min(31) as u32;
+    let rnd = if sh > 0 { 1i32 << (sh - 1) } else { 0 };
+    let off = mean.wrapping_mul(m).wrapping_sub(rnd);
+    (m, sh, off)
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_rows_int_avx2(
+    p: &crate::quant::intnorm::NormQ,
+    (res, add): (&[i16], &[i16]),
+    (gain, bias): (&[i32], &[i32]),
+    o: crate::quant::intnorm::NormOut,
+    out: &mut [i16],
+    (rows, h): (usize, usize),
+) {
+    let (ar, aa) = (_mm256_set1_epi32(p.a_res), _mm256_set1_epi32(p.a_add));
+    let (zr, za) = (_mm256_set1_epi32(p.z_res), _mm256_set1_epi32(p.z_add));
+    let g = o.shift.clamp(0, 31) as u32;
+    let rg = if g > 0 { 1i32 << (g - 1) } else { 0 };
+    let (lo, hi, zp) = (
+        _mm256_set1_epi32(o.lo - o.zero_point),
+        _mm256_set1_epi32(o.hi - o.zero_point),
+        _mm256_set1_epi32(o.zero_point),
+    );
+    let gcount = _mm_cvtsi32_si128(g as i32);
+    let (gain, bias) = (
+        gain.get(..h).unwrap_or_default(),
+        bias.get(..h).unwrap_or_default(),
+    );
+    let (gq, gt) = gain.as_chunks::<8>();
+    let (bq, bt) = bias.as_chunks::<8>();
+    let mut tmp = [0i32; 1024];
+    for r in 0..rows {
+        let rr = res.get(r * h..(r + 1) * h).unwrap_or_default();
+        let mr = add.get(r * h..(r + 1) * h).unwrap_or_default();
+        let t = tmp.get_mut(..h).unwrap_or_default();
+        // 1. t at the common scale, Σ t (wrapping i32) and Σ t² (u64 of the wrapping u32
+        //    squares): lane sums, exact in any order.
+        let (rq, rt) = rr.as_chunks::<8>();
+        let (mq, mt) = mr.as_chunks::<8>();
+        let (tq, tt) = t.as_chunks_mut::<8>();
+        let (mut sv, mut qv) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+        for ((tc, rc), mc) in tq.iter_mut().zip(rq).zip(mq) {
+            let x = _mm256_add_epi32(
+                _mm256_mullo_epi32(ar, _mm256_sub_epi32(load_i16x8_as_i32(rc), zr)),
+                _mm256_mullo_epi32(aa, _mm256_sub_epi32(load_i16x8_as_i32(mc), za)),
+            );
+            let v = _mm256_srai_epi32::<14>(_mm256_add_epi32(x, _mm256_set1_epi32(1 << 13)));
+            store_i32(tc, v);
+            sv = _mm256_add_epi32(sv, v);
+            let a = _mm256_abs_epi32(v);
+            let a2 = _mm256_mullo_epi32(a, a);
+            qv = _mm256_add_epi64(qv, _mm256_cvtepu32_epi64(_mm256_castsi256_si128(a2)));
+            qv = _mm256_add_epi64(qv, _mm256_cvtepu32_epi64(_mm256_extracti128_si256::<1>(a2)));
+        }
+        let mut sl = [0i32; 8];
+        store_i32(&mut sl, sv);
+        let mut sum = sl.iter().fold(0i32, |a, b| a.wrapping_add(*b));
+        let mut ql = [0i64; 4];
+        // SAFETY: `ql` is 4 writable i64 (32 bytes); `storeu` has no alignment requirement.
+        unsafe { _mm256_storeu_si256(ql.as_mut_ptr().cast(), qv) };
+        let mut sq = ql.iter().fold(0u64, |a, b| a.wrapping_add(*b as u64));
+        for ((tc, rc), mc) in tt.iter_mut().zip(rt).zip(mt) {
+            let x = p
+                .a_res
+                .wrapping_mul(i32::from(*rc) - p.z_res)
+                .wrapping_add(p.a_add.wrapping_mul(i32::from(*mc) - p.z_add));
+            let v = x.wrapping_add(1 << 13) >> 14;
+            *tc = v;
+            sum = sum.wrapping_add(v);
+            let a = v.unsigned_abs();
+            sq = sq.wrapping_add(u64::from(a.wrapping_mul(a)));
+        }
+        // 2–3. The row's multiplier (scalar, the portable statements).
+        let (m, sh, off) = int_norm_multiplier(p, sum, sq, h);
+        // 4. n (Q13), the affine, the clamp: min(max(y, lo − zp), hi − zp) + zp.
+        let (mv, offv, shc) = (
+            _mm256_set1_epi32(m),
+            _mm256_set1_epi32(off),
+            _mm_cvtsi32_si128(sh as i32),
+        );
+        let rgv = _mm256_set1_epi32(rg);
+        let orow = out.get_mut(r * h..(r + 1) * h).unwrap_or_default();
+        let (oq, ot) = orow.as_chunks_mut::<8>();
+        for (((oc, tc), gc), bc) in oq.iter_mut().zip(tq.iter()).zip(gq).zip(bq) {
+            let n = _mm256_sra_epi32(
+                _mm256_sub_epi32(_mm256_mullo_epi32(load_i32(tc), mv), offv),
+                shc,
+            );
+            let y = _mm256_add_epi32(
+                _mm256_add_epi32(_mm256_mullo_epi32(n, load_i32(gc)), load_i32(bc)),
+                rgv,
+            );
+            let y = _mm256_sra_epi32(y, gcount);
+            let y = _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(y, lo), hi), zp);
+            let pk = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(y, y));
+            store_i16x8(oc, _mm256_castsi256_si128(pk));
+        }
+        for (((oc, tc), gi), bi) in ot.iter_mut().zip(tt.iter()).zip(gt).zip(bt) {
+            let n = tc.wrapping_mul(m).wrapping_sub(off) >> sh;
+            let y = n.wrapping_mul(*gi).wrapping_add(*bi).wrapping_add(rg) >> g;
+            *oc = y.saturating_add(o.zero_point).max(o.lo).min(o.hi) as i16;
+        }
+    }
+}
+
 /// Loads 8 int32 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -2136,6 +2312,47 @@ mod tests {
             let mut got = [-1i32; 64];
             let mut zg = z;
             isa().softmax_q15_f32(&mut zg, (n, max), mask, 32768.0, &mut got);
+            prop_assert_eq!(got, want);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(if cfg!(miri) { 4 } else { 512 }))]
+
+        /// The int-norm LayerNorm rows against `intnorm::layer_norm_row` (the portable code):
+        /// the same codes, bit for bit, for any row count, widths 1..=96 (ragged 8-lane
+        /// tails), `NormQ` parameters from `NormQ::new` over random scales, full-range codes,
+        /// random per-channel `(G, B)`, shifts and output points.
+        #[test]
+        fn layer_norm_rows_int_is_bit_exact(
+            (rows, h) in (1usize..12, 1usize..=96),
+            res in proptest::collection::vec(prop_oneof![Just(i16::MIN), any::<i16>()], 12 * 96),
+            add in proptest::collection::vec(prop_oneof![Just(i16::MAX), any::<i16>()], 12 * 96),
+            (sr, sm, zr, zm) in (1e-4f32..1.0, 1e-4f32..1.0, -128i32..128, -128i32..128),
+            gain in proptest::collection::vec(-(1i32 << 16)..1 << 16, 96),
+            bias in proptest::collection::vec(-(1i32 << 24)..1 << 24, 96),
+            (shift, zp, a, b) in (0i32..=31, -128i32..128, -32768i32..=32767, -32768i32..=32767),
+            full in any::<bool>(),
+        ) {
+            use crate::quant::intnorm::{NormOut, NormQ, layer_norm_row};
+            let Some(p) = NormQ::new((sr, zr, 32768), (sm, zm, 32768), h, 1e-5) else {
+                return Ok(());
+            };
+            let o = if full {
+                NormOut { zero_point: 0, lo: -32768, hi: 32767, shift }
+            } else {
+                NormOut { zero_point: zp, lo: a.min(b), hi: a.max(b), shift }
+            };
+            let (res, add) = (&res[..rows * h], &add[..rows * h]);
+            let mut want = std::vec![5i16; rows * h];
+            let mut tmp = std::vec![0i32; h];
+            for r in 0..rows {
+                let params = gain.iter().copied().zip(bias.iter().copied());
+                let rr = (&res[r * h..(r + 1) * h], &add[r * h..(r + 1) * h]);
+                layer_norm_row(&p, rr, params, o, &mut want[r * h..(r + 1) * h], &mut tmp);
+            }
+            let mut got = std::vec![5i16; rows * h];
+            prop_assert!(isa().layer_norm_rows_int(&p, (res, add), (&gain[..h], &bias[..h]), o, &mut got, (rows, h)));
             prop_assert_eq!(got, want);
         }
     }

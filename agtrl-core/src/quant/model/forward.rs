@@ -881,6 +881,17 @@ fn layer_norm_rows_int(
     (rows, h): (usize, usize),
     tmp: &mut [i32],
 ) {
+    // x86-64 with AVX2, aligned parameters: the same integer steps, each row's two passes
+    // on 8 lanes.
+    #[cfg(agtrl_avx2)]
+    if let (Some(g), Some(b), Some(isa)) = (
+        gain.as_i32s(),
+        bias.as_i32s(),
+        crate::simd::x86::Avx2Fma::detect(),
+    ) && isa.layer_norm_rows_int(p, (res, add), (g, b), o, out, (rows, h))
+    {
+        return;
+    }
     let rows_io = res
         .chunks_exact(h.max(1))
         .zip(add.chunks_exact(h.max(1)))
