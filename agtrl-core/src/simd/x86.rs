@@ -337,6 +337,13 @@ impl Avx2Fma {
         unsafe { softmax_q15_f32_avx2(z, (n, max), mask, one, probs) }
     }
 
+    /// [`isqrt_sd`], for tests.
+    #[cfg(test)]
+    pub(crate) fn isqrt_sd(self, v: u32) -> u32 {
+        // SAFETY: as in `linear`.
+        unsafe { isqrt_sd(v) }
+    }
+
     /// [`expf8`] of 8 lanes, for tests.
     #[cfg(test)]
     pub(crate) fn expf8(self, x: [f32; 8]) -> [f32; 8] {
@@ -1553,10 +1560,21 @@ fn softmax_q15_f32_avx2(
     }
 }
 
-/// Steps 2–3 of [`crate::quant::intnorm::layer_norm_row`] (copied statement for statement;
-/// `layer_norm_rows_int_is_bit_exact` holds the two together): the row's `(m, sh, off)` from
-/// `Σ t` and `Σ t²`.
+/// `isqrt_u32` (the floor of the square root) by `sqrtsd`: the correctly rounded root of an
+/// integer below 2^52 never rounds up to the next integer (the gap below `(r + 1)²` is at
+/// least `1/(2r + 2)`, far above half an ulp), so its truncation is the integer root.
 #[inline]
+#[target_feature(enable = "avx2,fma")]
+fn isqrt_sd(v: u32) -> u32 {
+    _mm_cvtsd_f64(_mm_sqrt_pd(_mm_set_sd(f64::from(v)))) as u32
+}
+
+/// Steps 2–3 of [`crate::quant::intnorm::layer_norm_row`] (copied statement for statement,
+/// the integer square root taken with `sqrtsd`; `layer_norm_rows_int_is_bit_exact` and
+/// `sqrtsd_floor_is_isqrt` hold them together): the row's `(m, sh, off)` from `Σ t` and
+/// `Σ t²`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
 fn int_norm_multiplier(
     p: &crate::quant::intnorm::NormQ,
     sum: i32,
@@ -1578,7 +1596,7 @@ fn int_norm_multiplier(
         let e = (bits - 29) / 2;
         (v >> (2 * e), -e)
     };
-    let s = crate::quant::intnorm::isqrt_u32(vn as u32).max(1);
+    let s = isqrt_sd(vn as u32).max(1);
     let m0 = p.sqrt_h_norm / s;
     let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
     let mut m = (m0 >> z) as i32;
@@ -2354,6 +2372,24 @@ mod tests {
             let mut got = std::vec![5i16; rows * h];
             prop_assert!(isa().layer_norm_rows_int(&p, (res, add), (&gain[..h], &bias[..h]), o, &mut got, (rows, h)));
             prop_assert_eq!(got, want);
+        }
+    }
+
+    /// The `sqrtsd` floor root of `int_norm_multiplier` against `isqrt_u32` on the
+    /// range it is used on, `[2^28, 2^30)` (every 97th value, every perfect square and its
+    /// neighbours), and on small values.
+    #[test]
+    fn sqrtsd_floor_is_isqrt() {
+        let isa = isa();
+        let f = |v: u32| isa.isqrt_sd(v);
+        let step = if cfg!(miri) { 1 << 20 } else { 97 };
+        for v in ((1u32 << 28)..(1 << 30)).step_by(step).chain(0..100_000) {
+            assert_eq!(f(v), crate::quant::intnorm::isqrt_u32(v), "{v}");
+        }
+        for r in (1u32 << 14)..=(1 << 15) {
+            for v in [r * r - 1, r * r, r * r + 1] {
+                assert_eq!(f(v), crate::quant::intnorm::isqrt_u32(v), "{v}");
+            }
         }
     }
 
