@@ -358,8 +358,8 @@ impl Avx2Fma {
     /// (`h` codes each) with the channel parameters `(gain[i], bias[i])` into `out[r]`. Its
     /// two passes over the row on 8 lanes (the same wrapping int32 products, the sum of
     /// squares widened to u64) and its per-row multiplier in scalar code, the same steps: the
-    /// same codes. `false` (nothing written) when a buffer is short or the output range is
-    /// not int16.
+    /// same codes. `false` (nothing written) when a buffer is short, `h` is 0 or above 256,
+    /// or the output range is not int16.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn layer_norm_rows_int(
         self,
@@ -372,7 +372,7 @@ impl Avx2Fma {
     ) -> bool {
         let i16s = i32::from(i16::MIN)..=i32::from(i16::MAX);
         if h == 0
-            || h > 1024
+            || h > INT_NORM_MAX_H
             || res.len() < rows * h
             || add.len() < rows * h
             || out.len() < rows * h
@@ -1560,6 +1560,9 @@ fn softmax_q15_f32_avx2(
     }
 }
 
+/// The widest row [`Avx2Fma::layer_norm_rows_int`] takes (its stack row buffer, 1 KB).
+const INT_NORM_MAX_H: usize = 256;
+
 /// `isqrt_u32` (the floor of the square root) by `sqrtsd`: the correctly rounded root of an
 /// integer below 2^52 never rounds up to the next integer (the gap below `(r + 1)²` is at
 /// least `1/(2r + 2)`, far above half an ulp), so its truncation is the integer root.
@@ -1637,7 +1640,7 @@ fn layer_norm_rows_int_avx2(
     );
     let (gq, gt) = gain.as_chunks::<8>();
     let (bq, bt) = bias.as_chunks::<8>();
-    let mut tmp = [0i32; 1024];
+    let mut tmp = [0i32; INT_NORM_MAX_H];
     for r in 0..rows {
         let rr = res.get(r * h..(r + 1) * h).unwrap_or_default();
         let mr = add.get(r * h..(r + 1) * h).unwrap_or_default();
