@@ -301,8 +301,9 @@ impl Requant {
     }
 
     /// `(multiplier, 2^(right-1), right - 1)` when this is a plain right shift (the form the
-    /// `asm!` store loop takes, [`super::dsp::requant_store_i16`]); `None` otherwise.
-    #[cfg(all(target_arch = "arm", agtrl_dsp))]
+    /// `asm!` store loop takes, [`super::dsp::requant_store_i16`], and the AVX2 lanes);
+    /// `None` otherwise.
+    #[cfg(any(all(target_arch = "arm", agtrl_dsp), agtrl_avx2))]
     #[inline(always)]
     pub(crate) fn right_shift(self) -> Option<(i32, i32, u32)> {
         (self.multiplier != i32::MIN && self.right > 0).then_some((
@@ -575,7 +576,6 @@ impl LinearQ<'_> {
         let (ws, _) = self.weights.0.as_chunks::<16>();
         let xs = xs.get(..rows * k16).unwrap_or(&[]);
         let c0 = channels.start;
-        let mut acc = [0i32; GROUP * ROWS];
         let mut g = channels.start;
         while g < channels.end {
             let ge = (g + GROUP).min(channels.end);
@@ -585,18 +585,61 @@ impl LinearQ<'_> {
             let nc = ge - g;
             // Each channel's requantization, and its lanes for the vector form (used when
             // every channel of the group is a plain right shift).
-            let mut q = [Requant::new(0, 0); GROUP];
+            // `Requant::new`'s fields for a right shift (`shift < 0`), read straight from the
+            // pairs; the full `Requant`s only where a channel is not one.
             let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
             let mut lanes = true;
+            // A whole group of aligned pairs: the lanes in one vector pass.
+            let pairs = self
+                .requant
+                .as_i32s()
+                .and_then(|p| p.get(2 * g..)?.first_chunk::<16>());
+            let vector = pairs
+                .filter(|_| nc == GROUP)
+                .map(|p| isa.right_shift_lanes(p));
+            if let Some(v) = vector {
+                match v {
+                    Some([vm, vh, vs]) => (m, half, sh) = (vm, vh, vs),
+                    None => lanes = false,
+                }
+            }
+            let scalar = if vector.is_some() { 0 } else { nc };
+            for (j, ((m, h), s)) in m
+                .iter_mut()
+                .zip(&mut half)
+                .zip(&mut sh)
+                .enumerate()
+                .take(scalar)
+            {
+                let c = g + j;
+                let (mj, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
+                let right = shift.wrapping_neg().clamp(0, 31);
+                lanes &= mj != i32::MIN && right > 0;
+                (*m, *h, *s) = (mj, 1 << (right - 1).max(0), right - 1);
+            }
+            // Plain right shifts (every channel of a validated default export): the fused
+            // kernel — accumulators, requantization, clamp and store in registers.
+            let mut bias8 = [0i32; GROUP];
+            for (d, s) in bias8.iter_mut().zip(b) {
+                *d = *s;
+            }
+            let clamp = (out.zero_point, out.lo, out.hi);
+            let dst = (
+                out.buf.get_mut(g - c0..).unwrap_or_default(),
+                out.stride,
+                nc,
+            );
+            if lanes && isa.requant_group_i16(xs, k16, w, &bias8, (&m, &half, &sh), clamp, dst) {
+                g = ge;
+                continue;
+            }
+            // Else: accumulators in blocks of rows, each code requantized on its own.
+            let mut q = [Requant::new(0, 0); GROUP];
             for (j, qj) in q.iter_mut().enumerate().take(nc) {
                 let c = g + j;
                 *qj = Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1));
-                lanes &= qj.multiplier != i32::MIN && qj.right > 0;
-                if let (Some(m), Some(h), Some(s)) = (m.get_mut(j), half.get_mut(j), sh.get_mut(j))
-                {
-                    (*m, *h, *s) = (qj.multiplier, qj.half, qj.right as i32 - 1);
-                }
             }
+            let mut acc = [0i32; GROUP * ROWS];
             for (blk, xb) in xs.chunks(ROWS * k16).enumerate() {
                 let nr = xb.len() / k16;
                 let a = acc.get_mut(..nr * nc).unwrap_or_default();

@@ -181,6 +181,31 @@ impl<'a, const L: usize> QModel<'a, L> {
             let zp16 = zp == 0 && hi == 32767;
             let x_rows = x.get_mut(r0 * h..).unwrap_or(&mut []);
             let res_rows = res_a.get_mut(r0..).unwrap_or(&mut []);
+            // x86-64 with AVX2: every staged row through 8 channels at a time, in f64 lanes
+            // that hold the integer sums exactly (the same codes and residuals).
+            #[cfg(agtrl_avx2)]
+            if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+                && h <= 64
+            {
+                let mut chan = [crate::simd::x86::EmbedChannel::default(); 64];
+                for (c, ch) in chan.iter_mut().enumerate().take(h) {
+                    let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                    let (reduced, shift, round) = rq.parts();
+                    let scale = a_in.scale * emb.w_scale.at(c);
+                    *ch = crate::simd::x86::EmbedChannel {
+                        bias: emb.bias.get(c),
+                        reduced,
+                        shift,
+                        round,
+                        scale,
+                    };
+                }
+                let res = if f32_res { Some(&mut *res_rows) } else { None };
+                let w = emb.weights.as_bytes();
+                if isa.embed_rows((staged, n, d), w, &chan, (&mut *x_rows, h), res, (zp, hi)) {
+                    continue;
+                }
+            }
             for c in 0..h {
                 let wrow = emb
                     .weights
@@ -298,13 +323,30 @@ impl<'a, const L: usize> QModel<'a, L> {
                     let mut z = [0f32; MAX_ROWS];
                     let score_rq =
                         Multiplier64::new(layer.score_rq.multiplier, layer.score_rq.shift);
+                    // Scores computed ahead of the softmax (x86-64 with AVX2).
+                    #[cfg(agtrl_avx2)]
+                    let mut pre_scores = [0i64; MAX_ROWS];
                     for hd in 0..heads {
                         let off = hd * dh;
                         for (i, mask) in allow.iter().enumerate().take(out_rows) {
                             let mask = mask & row_mask(rows);
                             let qi = window(q, i * h + off, dh);
+                            // x86-64 with AVX2, 8-wide heads with zero points 0: every allowed
+                            // key's score up front (the same exact int64 sums).
+                            #[cfg(agtrl_avx2)]
+                            let pre = match (zp0, <&[i16; 8]>::try_from(qi)) {
+                                (true, Ok(a)) => crate::simd::x86::Avx2Fma::detect().map(|isa| {
+                                    isa.scores8(a, k, (h, off), mask, &mut pre_scores);
+                                    &pre_scores
+                                }),
+                                _ => None,
+                            };
                             // |codes| <= 2^16 after the zero points: int64.
                             let score = |j: usize| -> i64 {
+                                #[cfg(agtrl_avx2)]
+                                if let Some(pre) = pre {
+                                    return pre.get(j).copied().unwrap_or(0);
+                                }
                                 let kj = window(k, j * h + off, dh);
                                 if let (true, Ok(a), Ok(b)) =
                                     (zp0, <&[i16; 8]>::try_from(qi), <&[i16; 8]>::try_from(kj))
@@ -593,6 +635,22 @@ fn store_ctx(acc: &[i32], rq: Requant, a: ActQuant, out: Option<&mut [i16]>) {
         crate::quant::dsp::requant_store_i16(acc, p, crate::quant::dsp::Clamp16::Full, out, 1);
         return;
     }
+    // x86-64 with AVX2: 8 outputs in one vector (the same integer operations).
+    #[cfg(agtrl_avx2)]
+    if let (Some((m, half, sh)), Ok(acc8), Ok(out8)) = (
+        rq.right_shift(),
+        <&[i32; 8]>::try_from(acc),
+        <&mut [i16; 8]>::try_from(&mut *out),
+    ) && let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+        && isa.requant_store8(
+            acc8,
+            (m, half, sh as i32),
+            (a.zero_point, a.qmin(), a.qmax()),
+            out8,
+        )
+    {
+        return;
+    }
     for (slot, v) in out.iter_mut().zip(acc) {
         *slot = store(rq.apply(*v), a, false);
     }
@@ -615,6 +673,14 @@ fn pv_accumulate(
     zp: i32,
     acc: &mut [i32; PV_LANES],
 ) {
+    // x86-64 with AVX2: 8 outputs per key in one vector (the same wrapping products).
+    #[cfg(agtrl_avx2)]
+    if n == PV_LANES
+        && let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+    {
+        isa.pv8(probs, mask, v, (h, base, zp), acc);
+        return;
+    }
     #[cfg(agtrl_dsp)]
     let pairs = n == PV_LANES && zp == 0;
     for j in MaskBits::new(mask) {
@@ -693,6 +759,13 @@ fn attention_probs(
         }
     }
     probe(Phase::Softmax);
+    // x86-64 with AVX2: libm's `expf` lane by lane (the same bits), the same sum and division.
+    #[cfg(agtrl_avx2)]
+    if let Some(isa) = crate::simd::x86::Avx2Fma::detect() {
+        isa.softmax_q15_f32(z, (rows, max), mask, PROB_ONE as f32, probs);
+        probe(Phase::Attention);
+        return;
+    }
     let mut sum = 0f32;
     for j in MaskBits::new(mask) {
         if let Some(zj) = z.get_mut(j) {
@@ -734,6 +807,20 @@ fn layer_norm_rows<const H: usize>(
         h <= H && h > 0,
     ) {
         let (scale, zp) = (b.1.scale, b.1.zero_point);
+        // x86-64 with AVX2: the same operations in the same order, eight lanes at a time.
+        #[cfg(agtrl_avx2)]
+        if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
+            && isa.layer_norm_rows_q(
+                res,
+                (codes, (scale, zp)),
+                (g, bs),
+                (res_out, out),
+                (a_out.scale, a_out.zero_point, a_out.qmin(), a_out.qmax()),
+                (rows, h),
+            )
+        {
+            return;
+        }
         let rows_in = res.iter().zip(codes.chunks_exact(h));
         for ((row_in, codes), (row_out, out)) in
             rows_in.zip(res_out.iter_mut().zip(out.chunks_exact_mut(h)))
@@ -822,6 +909,17 @@ fn layer_norm_rows_int(
     (rows, h): (usize, usize),
     tmp: &mut [i32],
 ) {
+    // x86-64 with AVX2, aligned parameters: the same integer steps, each row's two passes
+    // on 8 lanes.
+    #[cfg(agtrl_avx2)]
+    if let (Some(g), Some(b), Some(isa)) = (
+        gain.as_i32s(),
+        bias.as_i32s(),
+        crate::simd::x86::Avx2Fma::detect(),
+    ) && isa.layer_norm_rows_int(p, (res, add), (g, b), o, out, (rows, h))
+    {
+        return;
+    }
     let rows_io = res
         .chunks_exact(h.max(1))
         .zip(add.chunks_exact(h.max(1)))
