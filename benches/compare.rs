@@ -200,11 +200,16 @@ fn main() {
                 let diff = b["max_diff"].as_f64().expect("max_diff");
                 assert!(diff <= 1e-4, "torch and core disagree by {diff}");
                 for (what, key) in [("eager", "eager_s"), ("TorchScript", "torchscript_s")] {
+                    let per_agent = b[key].as_f64().map(|s| s / n as f64);
+                    let note = match (per_agent, b["torchscript_skip"].as_str()) {
+                        (None, Some(why)) => format!("skipped: {why}"),
+                        _ => format!("max abs ΔQ = {diff:.2e}"),
+                    };
                     rows.push(Row {
                         what: format!("PyTorch {version} {what}, 1 thread"),
                         batch: n,
-                        per_agent: b[key].as_f64().map(|s| s / n as f64),
-                        note: format!("max abs ΔQ = {diff:.2e}"),
+                        per_agent,
+                        note,
                     });
                 }
             }

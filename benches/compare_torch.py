@@ -5,7 +5,9 @@ Reads a JSON job from stdin (the network config, the state_dict as name -> {shap
 builds the normative reference `agtrl-core/fixtures/agtrl_reference.py`'s AgtrlPolicy on one
 thread, checks its Q values against agtrl-core's, and times eager and TorchScript
 (`torch.jit.trace`) forwards. Prints one JSON object: per batch size the median seconds per
-forward call of each, and the max |Q_torch - Q_core|.
+forward call of each, and the max |Q_torch - Q_core|. A torch without `torch.jit.trace`
+(TorchScript is gone from recent releases) gets `torchscript_s: null` and the reason in
+`torchscript_skip`.
 """
 import json
 import os
@@ -47,15 +49,20 @@ def main():
             allow = torch.tensor(b["allow"], dtype=torch.bool)
             q_core = torch.tensor(b["q"], dtype=torch.float32)
             diff = (model(obs, allow) - q_core).abs().max().item()
-            traced = torch.jit.trace(model, (obs, allow), check_trace=False)
-            traced = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
-            diff_ts = (traced(obs, allow) - q_core).abs().max().item()
             runs = int(b["runs"])
             eager = median_seconds(lambda: model(obs, allow), runs)
-            script = median_seconds(lambda: traced(obs, allow), runs)
-            out["batches"].append({"batch": obs.shape[0], "eager_s": eager,
-                                   "torchscript_s": script,
-                                   "max_diff": max(diff, diff_ts)})
+            row = {"batch": obs.shape[0], "eager_s": eager, "torchscript_s": None,
+                   "max_diff": diff}
+            if hasattr(torch.jit, "trace"):
+                traced = torch.jit.trace(model, (obs, allow), check_trace=False)
+                traced = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
+                diff_ts = (traced(obs, allow) - q_core).abs().max().item()
+                row["torchscript_s"] = median_seconds(lambda: traced(obs, allow), runs)
+                row["max_diff"] = max(diff, diff_ts)
+            else:
+                row["torchscript_skip"] = (f"torch {torch.__version__} has no torch.jit.trace "
+                                           "(TorchScript removed)")
+            out["batches"].append(row)
     json.dump(out, sys.stdout)
 
 
