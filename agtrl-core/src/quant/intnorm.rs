@@ -279,6 +279,53 @@ pub struct NormOut {
     pub shift: i32,
 }
 
+/// Steps 2–3 of [`layer_norm_row`]: the row's multiplier, shift and offset `(m, sh, off)` from
+/// `Σ t` and `Σ t²` over `h` values, with the integer square root `isqrt` ([`isqrt_u32`], or
+/// a function equal to it on `[2^28, 2^30)`: the AVX2 kernel passes `sqrtsd`'s floor root).
+#[inline(always)]
+pub(crate) fn row_multiplier(
+    p: &NormQ,
+    sum: i32,
+    sq: u64,
+    h: usize,
+    isqrt: impl FnOnce(u32) -> u32,
+) -> (i32, u32, i32) {
+    // 2. Rounded mean; Σ (t − μ)² = Σ t² − 2μ Σ t + H μ², exact in i64; plus ε.
+    let hi = h as i32;
+    let mean = sum.wrapping_add(hi / 2).div_euclid(hi);
+    let (mu, s1) = (i64::from(mean), i64::from(sum));
+    let dev = (sq as i64)
+        .wrapping_sub(2 * mu * s1)
+        .wrapping_add(i64::from(hi) * mu * mu);
+    let v = (dev.max(0) as u64).saturating_add(p.eps_h).max(1);
+    // 3. V·4^e in [2^28, 2^30), its square root S in [2^14, 2^15), and the row's multiplier:
+    //    n = d·√H·2^(13+e)/S = d·m >> sh with √H = sqrt_h_norm·2^-(16+sqrt_h_shift).
+    let bits = 64 - v.leading_zeros() as i32;
+    let (vn, e) = if bits <= 30 {
+        let e = (30 - bits) / 2;
+        (v << (2 * e), e)
+    } else {
+        let e = (bits - 29) / 2;
+        (v >> (2 * e), -e)
+    };
+    let s = isqrt(vn as u32).max(1);
+    // sqrt_h_norm in [2^30, 2^31) and S in [2^14, 2^15): m0 in (2^15, 2^17]; m = m0 >> z.
+    let m0 = p.sqrt_h_norm / s;
+    let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
+    let mut m = (m0 >> z) as i32;
+    let mut sh = 3 - e + p.sqrt_h_shift - z;
+    if sh < 0 {
+        // Only for a near-zero variance (tiny d): the left shift cannot overflow.
+        m = m.wrapping_shl((-sh) as u32);
+        sh = 0;
+    }
+    let sh = sh.min(31) as u32;
+    // d·m = t·m − μ·m, wrapping: the true d·m fits in i32 (|d| < 2^16, m < 2^15).
+    let rnd = if sh > 0 { 1i32 << (sh - 1) } else { 0 };
+    let off = mean.wrapping_mul(m).wrapping_sub(rnd);
+    (m, sh, off)
+}
+
 /// The integer LayerNorm of one row (module doc, steps 1–4): `res`, `add` and `out` hold `h`
 /// codes each, `params` yields the per-channel `(G_i, B_i)`, `tmp` at least `h` entries of
 /// scratch. Two passes over the row: the common-scale values with their sum and sum of squares,
@@ -312,39 +359,7 @@ pub fn layer_norm_row(
         let a = v.unsigned_abs();
         sq += u64::from(a.wrapping_mul(a));
     }
-    // 2. Rounded mean; Σ (t − μ)² = Σ t² − 2μ Σ t + H μ², exact in i64; plus ε.
-    let hi = h as i32;
-    let mean = sum.wrapping_add(hi / 2).div_euclid(hi);
-    let (mu, s1) = (i64::from(mean), i64::from(sum));
-    let dev = (sq as i64)
-        .wrapping_sub(2 * mu * s1)
-        .wrapping_add(i64::from(hi) * mu * mu);
-    let v = (dev.max(0) as u64).saturating_add(p.eps_h).max(1);
-    // 3. V·4^e in [2^28, 2^30), its square root S in [2^14, 2^15), and the row's multiplier:
-    //    n = d·√H·2^(13+e)/S = d·m >> sh with √H = sqrt_h_norm·2^-(16+sqrt_h_shift).
-    let bits = 64 - v.leading_zeros() as i32;
-    let (vn, e) = if bits <= 30 {
-        let e = (30 - bits) / 2;
-        (v << (2 * e), e)
-    } else {
-        let e = (bits - 29) / 2;
-        (v >> (2 * e), -e)
-    };
-    let s = isqrt_u32(vn as u32).max(1);
-    // sqrt_h_norm in [2^30, 2^31) and S in [2^14, 2^15): m0 in (2^15, 2^17]; m = m0 >> z.
-    let m0 = p.sqrt_h_norm / s;
-    let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
-    let mut m = (m0 >> z) as i32;
-    let mut sh = 3 - e + p.sqrt_h_shift - z;
-    if sh < 0 {
-        // Only for a near-zero variance (tiny d): the left shift cannot overflow.
-        m = m.wrapping_shl((-sh) as u32);
-        sh = 0;
-    }
-    let sh = sh.min(31) as u32;
-    // d·m = t·m − μ·m, wrapping: the true d·m fits in i32 (|d| < 2^16, m < 2^15).
-    let rnd = if sh > 0 { 1i32 << (sh - 1) } else { 0 };
-    let off = mean.wrapping_mul(m).wrapping_sub(rnd);
+    let (m, sh, off) = row_multiplier(p, sum, sq, h, isqrt_u32);
     // 4. n_i (Q13), the affine and the output code.
     let g = o.shift.clamp(0, 31) as u32;
     let rg = if g > 0 { 1i32 << (g - 1) } else { 0 };

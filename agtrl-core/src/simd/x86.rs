@@ -1572,10 +1572,10 @@ fn isqrt_sd(v: u32) -> u32 {
     _mm_cvtsd_f64(_mm_sqrt_pd(_mm_set_sd(f64::from(v)))) as u32
 }
 
-/// Steps 2–3 of [`crate::quant::intnorm::layer_norm_row`] (copied statement for statement,
-/// the integer square root taken with `sqrtsd`; `layer_norm_rows_int_is_bit_exact` and
-/// `sqrtsd_floor_is_isqrt` hold them together): the row's `(m, sh, off)` from `Σ t` and
-/// `Σ t²`.
+/// Steps 2–3 of [`crate::quant::intnorm::layer_norm_row`]: the portable statements
+/// (`intnorm::row_multiplier`) with the integer square root taken by `sqrtsd`
+/// (`sqrtsd_floor_is_isqrt` and `layer_norm_rows_int_is_bit_exact` hold the two roots and the
+/// rows together): the row's `(m, sh, off)` from `Σ t` and `Σ t²`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn int_norm_multiplier(
@@ -1584,34 +1584,7 @@ fn int_norm_multiplier(
     sq: u64,
     h: usize,
 ) -> (i32, u32, i32) {
-    let hi = h as i32;
-    let mean = sum.wrapping_add(hi / 2).div_euclid(hi);
-    let (mu, s1) = (i64::from(mean), i64::from(sum));
-    let dev = (sq as i64)
-        .wrapping_sub(2 * mu * s1)
-        .wrapping_add(i64::from(hi) * mu * mu);
-    let v = (dev.max(0) as u64).saturating_add(p.eps_h).max(1);
-    let bits = 64 - v.leading_zeros() as i32;
-    let (vn, e) = if bits <= 30 {
-        let e = (30 - bits) / 2;
-        (v << (2 * e), e)
-    } else {
-        let e = (bits - 29) / 2;
-        (v >> (2 * e), -e)
-    };
-    let s = isqrt_sd(vn as u32).max(1);
-    let m0 = p.sqrt_h_norm / s;
-    let z = (32 - m0.leading_zeros() as i32 - 15).max(0);
-    let mut m = (m0 >> z) as i32;
-    let mut sh = 3 - e + p.sqrt_h_shift - z;
-    if sh < 0 {
-        m = m.wrapping_shl((-sh) as u32);
-        sh = 0;
-    }
-    let sh = sh.min(31) as u32;
-    let rnd = if sh > 0 { 1i32 << (sh - 1) } else { 0 };
-    let off = mean.wrapping_mul(m).wrapping_sub(rnd);
-    (m, sh, off)
+    crate::quant::intnorm::row_multiplier(p, sum, sq, h, |v| isqrt_sd(v))
 }
 
 #[target_feature(enable = "avx2,fma")]
