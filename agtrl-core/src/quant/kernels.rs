@@ -583,10 +583,8 @@ impl LinearQ<'_> {
                 return false;
             };
             let nc = ge - g;
-            // Each channel's requantization, and its lanes for the vector form (used when
-            // every channel of the group is a plain right shift).
-            // `Requant::new`'s fields for a right shift (`shift < 0`), read straight from the
-            // pairs; the full `Requant`s only where a channel is not one.
+            // Each channel's requantization lanes for the vector form (used when every channel
+            // of the group is a plain right shift); the full `Requant`s only where one is not.
             let (mut m, mut half, mut sh) = ([0i32; GROUP], [1i32; GROUP], [0i32; GROUP]);
             let mut lanes = true;
             // A whole group of aligned pairs: the lanes in one vector pass.
@@ -612,10 +610,12 @@ impl LinearQ<'_> {
                 .take(scalar)
             {
                 let c = g + j;
-                let (mj, shift) = (self.requant.get(2 * c), self.requant.get(2 * c + 1));
-                let right = shift.wrapping_neg().clamp(0, 31);
-                lanes &= mj != i32::MIN && right > 0;
-                (*m, *h, *s) = (mj, 1 << (right - 1).max(0), right - 1);
+                match Requant::new(self.requant.get(2 * c), self.requant.get(2 * c + 1))
+                    .right_shift()
+                {
+                    Some((mj, hj, sj)) => (*m, *h, *s) = (mj, hj, sj as i32),
+                    None => lanes = false,
+                }
             }
             // Plain right shifts (every channel of a validated default export): the fused
             // kernel — accumulators, requantization, clamp and store in registers.

@@ -16,6 +16,7 @@
 //! Rust. The crate denies `unsafe_code`; this module alone allows it.
 #![allow(unsafe_code)]
 
+use crate::quant::model::MaskBits;
 use core::arch::x86_64::*;
 #[cfg(all(
     feature = "std",
@@ -1168,18 +1169,6 @@ fn layer_norm_rows_q_avx2<const H: usize>(
     }
 }
 
-/// The set bits of `mask`, ascending.
-#[inline]
-fn mask_bits(mut mask: u64) -> impl Iterator<Item = usize> {
-    core::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            j
-        })
-    })
-}
-
 #[target_feature(enable = "avx2,fma")]
 fn pv8_avx2(
     probs: &[i32; 64],
@@ -1190,7 +1179,7 @@ fn pv8_avx2(
 ) {
     let zv = _mm256_set1_epi32(zp);
     let mut a = load_i32(acc);
-    for j in mask_bits(mask) {
+    for j in MaskBits::new(mask) {
         let Some(&p) = probs.get(j) else {
             break;
         };
@@ -1211,7 +1200,7 @@ fn pv8_avx2(
 fn scores8_avx2(q: &[i16; 8], k: &[i16], (h, off): (usize, usize), mask: u64, out: &mut [i64; 64]) {
     // |q·k| ≤ 2^30 per product: exact in int32; the 8 products summed in int64.
     let qv = load_i16x8_as_i32(q);
-    for j in mask_bits(mask) {
+    for j in MaskBits::new(mask) {
         let Some(o) = out.get_mut(j) else {
             break;
         };
@@ -1532,7 +1521,7 @@ fn softmax_q15_f32_avx2(
     }
     let (zq, _) = z.as_chunks::<8>();
     let mut sum = 0f32;
-    for j in mask_bits(mask) {
+    for j in MaskBits::new(mask) {
         sum += z.get(j).copied().unwrap_or(0.0);
     }
     // round_to_i32(e / sum · one) of 8 keys a vector (NaN → 0 and the ±2^16 clamp first,

@@ -170,6 +170,26 @@ impl<'a, const L: usize> QModel<'a, L> {
         let emb = &self.embed;
         let f32_res = !int_norm;
         let per_block = (ffn.len() / d.max(1)).max(1);
+        // x86-64 with AVX2: each channel's bias, requantization and residual scale for the
+        // vector embedding, prepared once for every block of staged rows.
+        #[cfg(agtrl_avx2)]
+        let avx2_embed = crate::simd::x86::Avx2Fma::detect()
+            .filter(|_| h <= 64)
+            .map(|isa| {
+                let mut chan = [crate::simd::x86::EmbedChannel::default(); 64];
+                for (c, ch) in chan.iter_mut().enumerate().take(h) {
+                    let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
+                    let (reduced, shift, round) = rq.parts();
+                    *ch = crate::simd::x86::EmbedChannel {
+                        bias: emb.bias.get(c),
+                        reduced,
+                        shift,
+                        round,
+                        scale: a_in.scale * emb.w_scale.at(c),
+                    };
+                }
+                (isa, chan)
+            });
         for r0 in (0..rows).step_by(per_block) {
             let n = (rows - r0).min(per_block);
             for (i, dst) in ffn.iter_mut().enumerate().take(n * d) {
@@ -184,25 +204,10 @@ impl<'a, const L: usize> QModel<'a, L> {
             // x86-64 with AVX2: every staged row through 8 channels at a time, in f64 lanes
             // that hold the integer sums exactly (the same codes and residuals).
             #[cfg(agtrl_avx2)]
-            if let Some(isa) = crate::simd::x86::Avx2Fma::detect()
-                && h <= 64
-            {
-                let mut chan = [crate::simd::x86::EmbedChannel::default(); 64];
-                for (c, ch) in chan.iter_mut().enumerate().take(h) {
-                    let rq = Multiplier64::new(emb.requant.get(2 * c), emb.requant.get(2 * c + 1));
-                    let (reduced, shift, round) = rq.parts();
-                    let scale = a_in.scale * emb.w_scale.at(c);
-                    *ch = crate::simd::x86::EmbedChannel {
-                        bias: emb.bias.get(c),
-                        reduced,
-                        shift,
-                        round,
-                        scale,
-                    };
-                }
+            if let Some((isa, chan)) = &avx2_embed {
                 let res = if f32_res { Some(&mut *res_rows) } else { None };
                 let w = emb.weights.as_bytes();
-                if isa.embed_rows((staged, n, d), w, &chan, (&mut *x_rows, h), res, (zp, hi)) {
+                if isa.embed_rows((staged, n, d), w, chan, (&mut *x_rows, h), res, (zp, hi)) {
                     continue;
                 }
             }
@@ -584,14 +589,14 @@ fn store(y: i32, a: ActQuant, relu: bool) -> i16 {
 /// The set bits of a 64-bit mask in ascending order (the keys a query may attend to): the
 /// low word first, each bit found with one count-trailing-zeros, so blocked keys cost nothing.
 #[derive(Clone, Copy)]
-struct MaskBits {
+pub(crate) struct MaskBits {
     lo: u32,
     hi: u32,
 }
 
 impl MaskBits {
     #[inline(always)]
-    fn new(mask: u64) -> Self {
+    pub(crate) fn new(mask: u64) -> Self {
         Self {
             lo: mask as u32,
             hi: (mask >> 32) as u32,

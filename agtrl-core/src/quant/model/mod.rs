@@ -18,6 +18,7 @@ mod scratch;
 
 pub use crate::le::{I16s, LeI64s};
 pub use error::{QuantLoadError, ScaleProblem, ScratchShortfall};
+pub(crate) use forward::MaskBits;
 pub use forward::{LN_EPS, Phase, for_each_acc_i16_reference};
 pub use load::{QEmbed, QLayer, QLinear, QModel};
 pub use schema::{
