@@ -286,6 +286,9 @@ overrides! {
         gamma: f64 => gamma,
         /// Scale of the initial policy head.
         head_gain: f32 => head_gain,
+        /// Linear learning-rate decay over the run on or off (PPO: on by default;
+        /// value decomposition: off).
+        lr_decay: bool => lr_decay,
     }
 }
 
@@ -310,17 +313,16 @@ overrides! {
         vf_coef: f64 => vf_coef,
         /// Value normalisation (running statistics) on or off.
         value_norm: bool => value_norm,
-        /// Linear learning-rate decay over the run on or off.
-        lr_decay: bool => lr_decay,
     }
 }
 
 overrides! {
-    /// PPO: how a time-limit episode end enters GAE (an error with a value-decomposition
-    /// `--algo`).
-    struct TruncationArgs { apply: PpoConfig } {
-        /// PPO: how an episode that ends by the time limit enters GAE: `bootstrap` (from the
-        /// critic's value of the observation after the last step) or `terminal`.
+    /// How a time-limit episode end enters the learner's targets.
+    struct TruncationArgs { apply: PpoConfig, apply_vd: VdConfig } {
+        /// How an episode that ends by the time limit enters the targets (PPO's GAE, the
+        /// value-decomposition TD targets): `bootstrap` (from the value of the observation
+        /// after the last step) or `terminal` (PPO's default; value decomposition bootstraps
+        /// by default).
         #[arg(value_parser = Truncation::parse)]
         truncation: Truncation => truncation,
     }
@@ -518,15 +520,11 @@ impl TrainArgs {
                     cfg.algo
                 );
             }
-            if self.truncation.any() {
-                bail!(
-                    "--truncation is PPO's (the value-decomposition learner always bootstraps a truncated episode)"
-                );
-            }
             if let Ok(v) = VdConfig::for_algo(cfg.algo) {
                 cfg.vd = v;
             }
             self.shared.apply_vd(&mut cfg.vd);
+            self.truncation.apply_vd(&mut cfg.vd);
             self.vd.apply(&mut cfg.vd);
         } else if self.vd.any() {
             bail!(

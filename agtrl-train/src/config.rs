@@ -667,6 +667,15 @@ pub struct VdConfig {
     /// Standardise the team reward in the TD targets with running statistics of the sampled
     /// batches, `(r − mean) / std` (EPyMARL's `standardise_rewards`; off by default).
     pub standardise_rewards: bool,
+    /// How an episode end by the time limit enters the TD targets: [`Truncation::Bootstrap`]
+    /// (the default, pymarl's convention: the last step bootstraps from the observation
+    /// after it) or [`Truncation::Terminal`] (JaxMARL's Q-learning baselines: the target of
+    /// the last step is its reward alone). A task end always cuts the targets.
+    pub truncation: Truncation,
+    /// Decay the learning rate linearly over the run's environment steps, to a floor of 5 %
+    /// as PPO's does (JaxMARL's Q-learning baselines decay theirs; pymarl2's is constant,
+    /// the default).
+    pub lr_decay: bool,
 }
 
 impl Default for VdConfig {
@@ -704,6 +713,8 @@ impl Default for VdConfig {
             head_gain: 1.0,
             max_buffer_bytes: 8 << 30,
             standardise_rewards: false,
+            truncation: Truncation::Bootstrap,
+            lr_decay: false,
         }
     }
 }

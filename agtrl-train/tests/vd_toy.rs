@@ -8,6 +8,7 @@
 use agtrl_env::{
     EntityStats, EnvError, EnvSpec, EpisodeMetrics, MultiAgentEnv, ObsView, StepInfo, StepStatus,
 };
+use agtrl_train::config::Truncation;
 use agtrl_train::data::EnvBatch;
 use agtrl_train::model::PolicyConfig;
 use agtrl_train::training::Learner;
@@ -177,7 +178,11 @@ fn toy_episode(l: &Vd, a0: u32, a1: u32) -> Episode {
 /// Trains the one-step toy and returns (Q_tot of the best joint action, of (0, 1), the
 /// greedy joint action of the agent network).
 fn train_one_step(mixer: MixerKind, terminal: bool) -> (f32, f32, Vec<usize>) {
-    let mut l = toy_learner(toy_cfg(mixer), 1, terminal, false, 7);
+    train_one_step_with(toy_cfg(mixer), terminal)
+}
+
+fn train_one_step_with(cfg: VdConfig, terminal: bool) -> (f32, f32, Vec<usize>) {
+    let mut l = toy_learner(cfg, 1, terminal, false, 7);
     for _ in 0..300 {
         let s = l.update().expect("update");
         assert!(s.policy_loss.is_finite() || s.policy_loss.is_nan());
@@ -222,6 +227,61 @@ fn one_step_toy_learns_the_known_optimum_terminal_and_truncated() {
             "{mixer:?} truncated: Q_tot(0,1) = {worse}"
         );
     }
+}
+
+#[test]
+fn truncation_terminal_cuts_the_targets_at_the_time_limit() {
+    // The same truncated one-step toy, with `truncation = terminal` (JaxMARL's convention):
+    // the time limit is treated as the task's end, so Q*(a) = r(a), as in the terminal toy
+    // (2 for the best joint action, where bootstrapping gives 4).
+    let cfg = VdConfig {
+        truncation: Truncation::Terminal,
+        ..toy_cfg(MixerKind::Qmix)
+    };
+    let (best, worse, greedy) = train_one_step_with(cfg, false);
+    assert_eq!(greedy, vec![1, 2]);
+    assert!(
+        (best - 2.0).abs() < 0.25,
+        "truncated, cut at the limit: Q_tot(1,2) = {best}, want 2"
+    );
+    assert!(worse < best - 1.0, "Q_tot(0,1) = {worse}");
+}
+
+#[test]
+fn lr_decay_is_linear_in_env_steps_down_to_a_5_percent_floor() {
+    let cfg = VdConfig {
+        lr: 1e-3,
+        lr_decay: true,
+        ..toy_cfg(MixerKind::Vdn)
+    };
+    let mut l = toy_learner(cfg, 1, true, false, 3);
+    l.set_total_steps(40);
+    // 4 copies of a one-step episode: 4 env steps per update.
+    let s = l.update().expect("update");
+    assert_eq!(s.env_steps, 4);
+    assert!(
+        (s.lr - 1e-3 * (1.0 - 4.0 / 40.0)).abs() < 1e-12,
+        "lr {}",
+        s.lr
+    );
+    for _ in 0..11 {
+        l.update().expect("update");
+    }
+    assert_eq!(l.env_steps(), 48);
+    assert!((l.lr() - 5e-5).abs() < 1e-12, "floor: lr {}", l.lr());
+    // Without a step target the rate stays constant.
+    let mut c = toy_learner(
+        VdConfig {
+            lr_decay: true,
+            ..toy_cfg(MixerKind::Vdn)
+        },
+        1,
+        true,
+        false,
+        3,
+    );
+    c.update().expect("update");
+    assert_eq!(c.lr(), 1e-3);
 }
 
 #[test]

@@ -163,9 +163,15 @@ fn train_vd(cfg: &TrainConfig, out: &Path, resume: bool, limits: Limits) -> anyh
         out,
         cfg,
         resume,
-        |ck| match ck {
-            Some(ck) => Vd::resume(vd, policy_cfg, envs, cfg.seed, ck),
-            None => Vd::new(vd, policy_cfg, envs, cfg.seed),
+        |ck| {
+            match ck {
+                Some(ck) => Vd::resume(vd, policy_cfg, envs, cfg.seed, ck),
+                None => Vd::new(vd, policy_cfg, envs, cfg.seed),
+            }
+            .map(|mut l| {
+                l.set_total_steps(cfg.steps);
+                l
+            })
         },
         |l| l.state().updates,
     )?;

@@ -16,6 +16,7 @@ use super::replay::{Episode, EpisodeBuffer, EpisodeShape};
 use super::rnn::{RNN_CONFIG_KEY, RnnAgent, RnnConfig, with_agent_ids};
 use super::transf::{ENTITY_CONFIG_KEY, EntityAgent, EntityConfig};
 use super::{AgentKind, VdConfig};
+use crate::config::Truncation;
 use crate::data::{EnvBatch, ObsBatch, obs_tensors, to_vec};
 use crate::inference::Actor;
 use crate::model::{
@@ -326,6 +327,8 @@ pub struct Vd {
     current: Vec<Episode>,
     state: VdState,
     calib: Vec<CalibSample>,
+    /// The run's environment-step target, for [`VdConfig::lr_decay`] (0 = unknown: constant).
+    total_steps: u64,
 }
 
 /// The mixer config a run uses.
@@ -584,6 +587,7 @@ impl Vd {
             envs,
             state,
             calib: Vec::new(),
+            total_steps: 0,
         })
     }
 
@@ -705,7 +709,8 @@ impl Vd {
     }
 
     /// Steps copy `copy` alone: returns (team reward = mean of the agents' rewards,
-    /// terminated — the task ended, no bootstrap — and the episode's metrics if it ended).
+    /// terminated — the task ended, or the time limit with [`Truncation::Terminal`]: no
+    /// bootstrap — and the episode's metrics if it ended).
     fn step_copy(
         &mut self,
         copy: usize,
@@ -720,7 +725,9 @@ impl Vd {
         let status = env.step_into(actions, rewards)?;
         let team = rewards.iter().sum::<f32>() / n.max(1) as f32;
         let metrics = status.done().then(|| env.episode_metrics());
-        Ok((team, status.terminated, metrics))
+        let cut =
+            status.terminated || (status.done() && self.cfg.truncation == Truncation::Terminal);
+        Ok((team, cut, metrics))
     }
 
     fn shapes(
@@ -782,6 +789,22 @@ impl Vd {
             (Some(p), _) => Actor::Policy(Box::new(p)),
             (None, Some(r)) => Actor::rnn(r, self.rnn_cfg.clone()),
             (None, None) => unreachable!("Vd builds one agent network"),
+        }
+    }
+
+    /// The run's environment-step target, which [`VdConfig::lr_decay`] decays the learning
+    /// rate over (the driver sets it; without it the rate stays constant).
+    pub fn set_total_steps(&mut self, steps: u64) {
+        self.total_steps = steps;
+    }
+
+    /// The learning rate at the current environment step.
+    pub fn lr(&self) -> f64 {
+        if self.cfg.lr_decay && self.total_steps > 0 {
+            let frac = 1.0 - self.state.env_steps as f64 / self.total_steps as f64;
+            self.cfg.lr * frac.max(0.05)
+        } else {
+            self.cfg.lr
         }
     }
 
@@ -1190,7 +1213,7 @@ impl Vd {
         if self.cfg.global_grad_clip && self.cfg.max_grad_norm > 0.0 {
             clip_global_norm(&model, &mut grads, self.cfg.max_grad_norm);
         }
-        self.model = Some(self.optim.step(self.cfg.lr, model, grads));
+        self.model = Some(self.optim.step(self.lr(), model, grads));
         stats.t_backward += t1.elapsed().as_secs_f64();
         let lv: f32 = loss.into_scalar();
         let qm: f32 = qtot_mean.into_scalar();
@@ -1314,7 +1337,7 @@ impl Learner for Vd {
         stats.policy_loss = if k > 0 { loss / kf } else { f64::NAN };
         stats.value_loss = if k > 0 { qm / kf } else { f64::NAN };
         stats.entropy = Self::epsilon(&self.cfg, self.state.env_steps);
-        stats.lr = self.cfg.lr;
+        stats.lr = self.lr();
         Ok(stats)
     }
 
