@@ -233,6 +233,17 @@ pub struct PpoState {
     pub value_stats: RunningStats,
 }
 
+/// The learning rate after `done` of `total` environment steps: `lr` itself, or with `decay`
+/// decreased linearly to a floor of 5 % of it at the end of the run (`total == 0`: constant).
+/// PPO and the value-decomposition learners share it.
+pub fn scheduled_lr(lr: f64, decay: bool, done: u64, total: u64) -> f64 {
+    if decay && total > 0 {
+        lr * (1.0 - done as f64 / total as f64).max(0.05)
+    } else {
+        lr
+    }
+}
+
 /// The seed of environment `env`'s `episode`-th reset in a run seeded `seed`.
 pub fn reset_seed(seed: u64, env: usize, episode: u64) -> u64 {
     let mut r = SplitMix::new(seed ^ 0xA076_1D64_78BD_642F);
@@ -393,12 +404,12 @@ impl Ppo {
     }
 
     fn lr(&self) -> f64 {
-        if self.cfg.lr_decay && self.total_steps > 0 {
-            let frac = 1.0 - self.state.env_steps as f64 / self.total_steps as f64;
-            self.cfg.lr * frac.max(0.05)
-        } else {
-            self.cfg.lr
-        }
+        scheduled_lr(
+            self.cfg.lr,
+            self.cfg.lr_decay,
+            self.state.env_steps,
+            self.total_steps,
+        )
     }
 
     /// The entropy coefficient of the coming update: `ent_coef`, decayed linearly to

@@ -279,6 +279,19 @@ pub struct NormOut {
     pub shift: i32,
 }
 
+/// Step 1 of [`layer_norm_row`] for one channel: the residual code `r` and the added code `m`
+/// at the common scale, `t = (a_r·(r − z_r) + a_m·(m − z_m) + 2^13) >> 14`, wrapping.
+/// a_r·c_r + a_m·c_m <= 2^29 + 2^15 (checked at load): no wrap on a validated model, and
+/// |t| <= 2^15 + 1.
+#[inline(always)]
+pub(crate) fn common_scale(p: &NormQ, r: i16, m: i16) -> i32 {
+    let x = p
+        .a_res
+        .wrapping_mul(i32::from(r) - p.z_res)
+        .wrapping_add(p.a_add.wrapping_mul(i32::from(m) - p.z_add));
+    x.wrapping_add(1 << 13) >> 14
+}
+
 /// Steps 2–3 of [`layer_norm_row`]: the row's multiplier, shift and offset `(m, sh, off)` from
 /// `Σ t` and `Σ t²` over `h` values, with the integer square root `isqrt` ([`isqrt_u32`], or
 /// a function equal to it on `[2^28, 2^30)`: the AVX2 kernel passes `sqrtsd`'s floor root).
@@ -347,12 +360,7 @@ pub fn layer_norm_row(
     let mut sum = 0i32;
     let mut sq = 0u64;
     for ((t, r), m) in tmp.iter_mut().zip(res).zip(add).take(h) {
-        // a_r·c_r + a_m·c_m <= 2^29 + 2^15 (checked at load): no wrap on a validated model.
-        let x = p
-            .a_res
-            .wrapping_mul(i32::from(*r) - p.z_res)
-            .wrapping_add(p.a_add.wrapping_mul(i32::from(*m) - p.z_add));
-        let v = x.wrapping_add(1 << 13) >> 14;
+        let v = common_scale(p, *r, *m);
         *t = v;
         sum = sum.wrapping_add(v);
         // |t| <= 2^15 + 1: the square is exact in u32.

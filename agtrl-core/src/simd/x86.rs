@@ -1634,11 +1634,7 @@ fn layer_norm_rows_int_avx2(
         unsafe { _mm256_storeu_si256(ql.as_mut_ptr().cast(), qv) };
         let mut sq = ql.iter().fold(0u64, |a, b| a.wrapping_add(*b as u64));
         for ((tc, rc), mc) in tt.iter_mut().zip(rt).zip(mt) {
-            let x = p
-                .a_res
-                .wrapping_mul(i32::from(*rc) - p.z_res)
-                .wrapping_add(p.a_add.wrapping_mul(i32::from(*mc) - p.z_add));
-            let v = x.wrapping_add(1 << 13) >> 14;
+            let v = crate::quant::intnorm::common_scale(p, *rc, *mc);
             *tc = v;
             sum = sum.wrapping_add(v);
             let a = v.unsigned_abs();

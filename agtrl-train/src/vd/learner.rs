@@ -22,7 +22,9 @@ use crate::inference::Actor;
 use crate::model::{
     Attention, Masks, NamedTensor, Policy, PolicyConfig, SplitMix, init_tensors, param_names,
 };
-use crate::training::{Checkpoint, Learner, TrainError, UpdateStats, reset_seed, train_device};
+use crate::training::{
+    Checkpoint, Learner, TrainError, UpdateStats, reset_seed, scheduled_lr, train_device,
+};
 
 /// First [`burn::module::ParamId`] of the mixer's parameters (the policy's are 1..=K).
 pub const MIXER_ID_BASE: u64 = 100_000;
@@ -800,12 +802,12 @@ impl Vd {
 
     /// The learning rate at the current environment step.
     pub fn lr(&self) -> f64 {
-        if self.cfg.lr_decay && self.total_steps > 0 {
-            let frac = 1.0 - self.state.env_steps as f64 / self.total_steps as f64;
-            self.cfg.lr * frac.max(0.05)
-        } else {
-            self.cfg.lr
-        }
+        scheduled_lr(
+            self.cfg.lr,
+            self.cfg.lr_decay,
+            self.state.env_steps,
+            self.total_steps,
+        )
     }
 
     /// Width of the agent embedding the mixer sees.
